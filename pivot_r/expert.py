@@ -1,0 +1,329 @@
+"""The scripted expert: executes a skill's primitive plan with smooth, bounded end-effector motions.
+
+Each primitive is a Python generator that yields actions until the primitive is complete, so a plan
+reads top to bottom like the task it performs ("go above the can, descend, close the fingers, lift").
+The expert uses privileged simulator state (object poses, door angle), which is fine for a
+demonstrator; it labels every step with the index of the primitive that produced the action, and the
+moment a generator returns is a primitive-action-completion (PAC) frame.
+
+Motions: each step moves the env's target pose a fraction `gain` of the way to the goal, capped at the
+env's maximum step, so motions start at full speed and decelerate smoothly. Optional Gaussian noise
+is added to the executed action (the recorded label stays the clean expert action, DART-style), which
+shows the policy how to recover from small deviations.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import primitives as prims
+from .sim import grasp, ik, objects as objs, scene
+from .sim.env import MiniWaveEnv
+
+OPEN, CLOSED = -1.0, 1.0
+
+
+@dataclass(frozen=True)
+class ExpertConfig:
+    gain: float = 0.6            # fraction of the remaining distance moved per step
+    min_step: float = 0.004      # metres: the last approach does not crawl
+    pos_tol: float = 0.006       # metres between goal and measured grip site
+    rot_tol: float = 0.06        # radians
+    noise: float = 0.0           # std of Gaussian noise on executed actions (0 = clean demos)
+    seed: int = 0                # noise generator seed
+    lift: float = 0.14           # pick: lift the object this far (success needs 10 cm)
+    clearance: float = 0.035     # metres above the tallest object when moving across the table
+    push_distance: float = 0.14  # push front / aside (success needs 10 cm)
+    max_motion_steps: int = 60   # a single motion that takes longer than this gives up
+
+
+@dataclass
+class Demo:
+    """One demonstration: T actions, T+1 observations (the last is after the last action)."""
+    rgb: np.ndarray              # (T+1, H, W, 3) uint8
+    state: np.ndarray            # (T+1, 7) float32
+    actions: np.ndarray          # (T, 7) float32, the clean expert actions
+    primitive: np.ndarray        # (T,) int: index into `plan` of the primitive producing each action
+    plan: list[prims.Primitive]
+    success: bool
+    info: dict = field(default_factory=dict)
+
+    @property
+    def length(self) -> int:
+        return len(self.actions)
+
+
+class Expert:
+    def __init__(self, env: MiniWaveEnv, cfg: ExpertConfig = ExpertConfig()):
+        self.env, self.cfg = env.unwrapped, cfg
+        self.rng = np.random.default_rng(cfg.seed)
+
+    # ------------------------------------------------------------------------------------- interface
+    def reset(self) -> None:
+        task = self.env.task
+        self.plan = prims.plan(task.skill, task.target, task.second, task.direction)
+        self.index = 0
+        self._gen = self._controller(self.plan[0])
+        self.done = False
+
+    def act(self) -> tuple[np.ndarray, int]:
+        """(clean action, primitive index) for the current step. After the plan, the expert holds still."""
+        while not self.done:
+            try:
+                return next(self._gen), self.index
+            except StopIteration:
+                self.index += 1
+                if self.index >= len(self.plan):
+                    self.done = True
+                else:
+                    self._gen = self._controller(self.plan[self.index])
+        return self._hold(self.env.gripper_cmd), len(self.plan) - 1
+
+    def noisy(self, action: np.ndarray) -> np.ndarray:
+        if self.cfg.noise <= 0:
+            return action
+        a = action.copy()
+        a[:6] += self.rng.normal(0.0, self.cfg.noise, 6)
+        return np.clip(a, -1.0, 1.0)
+
+    # ------------------------------------------------------------------------------ motion helpers
+    def _action_towards(self, pos: np.ndarray, rot: np.ndarray, gripper: float, max_step: float | None = None):
+        env, cfg = self.env, self.cfg
+        err = pos - env.target_pos
+        dist = np.linalg.norm(err)
+        cap = env.cfg.max_pos_step if max_step is None else min(max_step, env.cfg.max_pos_step)
+        step = min(dist, max(cfg.gain * dist, cfg.min_step), cap)
+        move = err / dist * step if dist > 1e-9 else np.zeros(3)
+        turn = cfg.gain * ik.rotation_error(env.target_rot, rot)
+        a = np.zeros(7)
+        a[:3] = move / env.cfg.max_pos_step
+        a[3:6] = np.clip(turn / env.cfg.max_rot_step, -1, 1)
+        a[6] = gripper
+        return np.clip(a, -1, 1)
+
+    def _hold(self, gripper: float) -> np.ndarray:
+        return self._action_towards(self.env.target_pos, self.env.target_rot, gripper)
+
+    def _reached(self, pos: np.ndarray, rot: np.ndarray, tol: float | None = None) -> bool:
+        grip, grip_rot = self.env._grip_pose()
+        return (np.linalg.norm(grip - pos) < (tol or self.cfg.pos_tol)
+                and np.linalg.norm(ik.rotation_error(grip_rot, rot)) < self.cfg.rot_tol)
+
+    def _move_to(self, pos, yaw: float, gripper: float, tol: float | None = None):
+        pos, rot = np.asarray(pos, float), ik.rot_xyz(0, 0, yaw) @ ik.R_DOWN
+        for _ in range(self.cfg.max_motion_steps):
+            if self._reached(pos, rot, tol):
+                return
+            yield self._action_towards(pos, rot, gripper)
+
+    def _approach(self, goal, yaw: float, gripper: float, travel_z: float):
+        """Rise to `travel_z`, cross the table above everything, then descend onto `goal`."""
+        grip = self.env._grip_pose()[0]
+        goal = np.asarray(goal, float)
+        if np.linalg.norm((grip - goal)[:2]) > 0.03:
+            z = max(travel_z, goal[2])
+            if grip[2] < z - 0.01:
+                yield from self._move_to([grip[0], grip[1], z], self._yaw(), gripper, tol=0.015)
+            yield from self._move_to([goal[0], goal[1], z], yaw, gripper, tol=0.01)
+        yield from self._move_to(goal, yaw, gripper)
+
+    def _yaw(self) -> float:
+        return float(ik.site_pose_rpy(self.env.target_rot)[2])
+
+    def _gripper_settles(self, command: float, min_steps: int = 3, max_steps: int = 12):
+        env = self.env
+        last = None
+        for k in range(max_steps):
+            fingers = env.data.qpos[env._finger_q].sum()
+            if k >= min_steps and last is not None and abs(fingers - last) < 5e-4:
+                return
+            last = fingers
+            yield self._hold(command)
+
+    # --------------------------------------------------------------------------------- scene facts
+    def _obj(self, name: str):
+        pos, rot = self.env.object_pose(name)
+        return objs.get(name), pos, float(np.arctan2(rot[1, 0], rot[0, 0]))
+
+    def _tallest(self, exclude: tuple[str, ...] = ()) -> float:
+        tops = [self.env.object_pose(n)[0][2] + objs.get(n).height / 2
+                for n in self.env.task.object_names if n not in exclude]
+        return max(tops, default=0.0)
+
+    def _push_dir(self, prim: prims.Primitive) -> np.ndarray:
+        return {"front": np.array([1.0, 0, 0]), "back": np.array([-1.0, 0, 0]),
+                "left": np.array([0, 1.0, 0]), "right": np.array([0, -1.0, 0])}[prim.direction]
+
+    def _handle_at(self, angle: float) -> np.ndarray:
+        hx, hy = scene.HANDLE_OFFSET
+        c, s = np.cos(angle), np.sin(angle)
+        z = self.env.handle_pos()[2]
+        return np.array([scene.CAB_FRONT_X + c * hx - s * hy, scene.CAB_HINGE_Y + s * hx + c * hy, z])
+
+    def _door_yaw(self, angle: float) -> float:
+        """Fingers close along the door's normal: the inner finger sits between post and panel."""
+        candidates = angle + np.pi / 2 + np.array([-np.pi, 0.0, np.pi])
+        return float(candidates[np.argmin(np.abs(candidates - self._yaw()))])
+
+    # --------------------------------------------------------------------------------- primitives
+    def _controller(self, prim: prims.Primitive):
+        task = self.env.task
+        if prim.name == "close to":
+            if prim.target == "door handle":
+                return self._close_to_handle()
+            if task.skill in ("push_front", "push_aside", "knock_over"):
+                return self._close_to_push(prim)
+            if task.skill == "move_near" and prim.target == task.second:
+                return self._carry_near(task.target, task.second)
+            return self._close_to_grasp(prim.target)
+        if prim.name == "grasp":
+            return self._gripper_settles(CLOSED, min_steps=4)
+        if prim.name == "move up":
+            return self._move_up(prim.target)
+        if prim.name == "move down":
+            return self._move_down(prim.target)
+        if prim.name == "release":
+            return self._release()
+        if prim.name == "push":
+            return self._push(prim)
+        if prim.name in ("open", "close"):
+            return self._swing_door(open_it=prim.name == "open")
+        raise NotImplementedError(f"the expert has no controller for primitive {prim.name!r}")
+
+    def _close_to_grasp(self, name: str):
+        spec, pos, obj_yaw = self._obj(name)
+        yaw = grasp.grasp_yaw(spec, obj_yaw, self._yaw())
+        goal = [pos[0], pos[1], pos[2] - spec.height / 2 + grasp.grasp_height(spec)]
+        travel = max(self._tallest(), pos[2] + spec.height / 2) + self.cfg.clearance
+        yield from self._approach(goal, yaw, OPEN, travel)
+
+    def _move_up(self, name: str):
+        spec, pos, _ = self._obj(name)
+        grip = self.env._grip_pose()[0]
+        if self.env.task.skill == "move_near":  # carry high enough that the object clears every other one
+            bottom_below_pads = grip[2] - (pos[2] - spec.height / 2)
+            z = max(grip[2] + 0.08, self._tallest(exclude=(name,)) + self.cfg.clearance + bottom_below_pads)
+        else:
+            z = grip[2] + self.cfg.lift
+        yield from self._move_to([grip[0], grip[1], z], self._yaw(), CLOSED, tol=0.01)
+
+    def _carry_near(self, name: str, other: str):
+        """Carry the held object A to a free spot beside B, ~8 cm centre to centre (success needs < 10)."""
+        spec_a, pos_a, _ = self._obj(name)
+        spec_b, pos_b, _ = self._obj(other)
+        start = self.env._start[name]
+        gap = max(0.075, spec_a.footprint_radius + spec_b.footprint_radius + 0.012)
+        u0 = np.arctan2(start[1] - pos_b[1], start[0] - pos_b[0])
+        others = [n for n in self.env.task.object_names if n not in (name, other)]
+        spot = None
+        for du in np.radians([0, 30, -30, 60, -60, 90, -90, 120, -120, 180]):
+            cand = pos_b[:2] + gap * np.array([np.cos(u0 + du), np.sin(u0 + du)])
+            ok = all(np.linalg.norm(cand - self.env.object_pose(n)[0][:2])
+                     > spec_a.footprint_radius + objs.get(n).footprint_radius + 0.03 for n in others)
+            if ok and 0.34 < cand[0] < 0.60 and abs(cand[1]) < 0.28:  # hand clear of the cabinet
+                spot = cand
+                break
+        if spot is None:
+            spot = pos_b[:2] + gap * np.array([np.cos(u0), np.sin(u0)])
+        grip = self.env._grip_pose()[0]
+        offset = pos_a[:2] - grip[:2]  # where the object sits in the hand
+        goal = [spot[0] - offset[0], spot[1] - offset[1], grip[2]]
+        yield from self._move_to(goal, self._yaw(), CLOSED, tol=0.008)
+
+    def _move_down(self, name: str):
+        spec, pos, _ = self._obj(name)
+        grip = self.env._grip_pose()[0]
+        bottom = pos[2] - spec.height / 2
+        goal = np.array([grip[0], grip[1], grip[2] - (bottom - scene.TABLE_TOP) + 0.004])
+        rot = ik.rot_xyz(0, 0, self._yaw()) @ ik.R_DOWN
+        heights = []
+        for _ in range(self.cfg.max_motion_steps):
+            now = self.env.object_pose(name)[0]
+            heights.append(now[2])
+            resting = now[2] - spec.height / 2 < scene.TABLE_TOP + 0.006
+            blocked = len(heights) > 3 and heights[-4] - heights[-1] < 0.002  # standing on something
+            if self._reached(goal, rot, tol=0.008) or resting or blocked:
+                return
+            yield self._action_towards(goal, rot, CLOSED, max_step=0.015)
+
+    def _release(self):
+        yield from self._gripper_settles(OPEN, min_steps=3)
+        grip = self.env._grip_pose()[0]
+        yield from self._move_to(grip + [0, 0, 0.05], self._yaw(), OPEN, tol=0.015)
+
+    def _close_to_push(self, prim: prims.Primitive):
+        spec, pos, _ = self._obj(prim.target)
+        d = self._push_dir(next(p for p in self.plan if p.name == "push"))  # start behind, w.r.t. the push
+        knock = self.env.task.skill == "knock_over"
+        z = (pos[2] - spec.height / 2) + (0.75 * spec.height if knock else max(grasp.PAD_CLEARANCE + 0.006, min(0.03, 0.5 * spec.height)))
+        start = pos[:2] - d[:2] * (spec.width / 2 + 0.03)
+        yaw = float(np.arctan2(d[1], d[0]))  # the closed fingers' wide side faces the push
+        travel = max(self._tallest(), z) + self.cfg.clearance
+        yield from self._approach([start[0], start[1], z], yaw, CLOSED, travel)
+
+    def _push(self, prim: prims.Primitive):
+        spec, pos0, _ = self._obj(prim.target)
+        d = self._push_dir(prim)[:2]
+        lateral = np.array([-d[1], d[0]])
+        grip0 = self.env._grip_pose()[0]
+        knock = self.env.task.skill == "knock_over"
+        goal_dist = 0.12 if knock else self.cfg.push_distance
+        rot = ik.rot_xyz(0, 0, self._yaw()) @ ik.R_DOWN
+        for _ in range(self.cfg.max_motion_steps):
+            _, pos, _ = self._obj(prim.target)
+            moved = float((pos - pos0)[:2] @ d)
+            if (not knock and moved >= goal_dist) or (knock and self.env.measure().target.tilt > 65):
+                return
+            grip = self.env._grip_pose()[0]
+            ahead = float((grip - grip0)[:2] @ d)
+            if ahead > goal_dist + 0.1:
+                return
+            # stay on the object's centre line so it is pushed straight rather than spun away
+            target_xy = grip0[:2] + d * (ahead + 0.03) + lateral * float((pos[:2] - grip0[:2]) @ lateral)
+            goal = np.array([target_xy[0], target_xy[1], grip0[2]])
+            yield self._action_towards(goal, rot, CLOSED, max_step=0.015)
+
+    def _close_to_handle(self):
+        angle = self.env.door_angle()
+        goal = self._handle_at(angle)
+        yaw = self._door_yaw(angle)
+        travel = max(self._tallest(), scene.HANDLE_TOP) + self.cfg.clearance + 0.01
+        yield from self._approach(goal, yaw, OPEN, travel)
+
+    def _swing_door(self, open_it: bool):
+        """Follow the handle's arc around the hinge, turning the wrist with the door."""
+        goal_angle = np.radians(92 if open_it else -3)
+        sign = 1.0 if open_it else -1.0
+        radius = np.hypot(*scene.HANDLE_OFFSET)
+        commanded = self.env.door_angle()
+        for _ in range(self.cfg.max_motion_steps * 2):
+            angle = self.env.door_angle()
+            if (open_it and angle > np.radians(88)) or (not open_it and angle < np.radians(4)):
+                return
+            # advance a commanded angle ~1.5 cm of arc per step, never far ahead of the real door
+            commanded += sign * 0.015 / radius
+            commanded = float(np.clip(commanded, angle - 0.25, angle + 0.25))
+            if sign * (commanded - goal_angle) > 0:
+                commanded = float(goal_angle)
+            goal = self._handle_at(commanded)
+            rot = ik.rot_xyz(0, 0, self._door_yaw(commanded)) @ ik.R_DOWN
+            yield self._action_towards(goal, rot, CLOSED)
+
+
+def record_demo(env: MiniWaveEnv, seed: int, options: dict, cfg: ExpertConfig = ExpertConfig()) -> Demo:
+    """Reset `env` with (seed, options), run the expert to success or truncation, return the episode."""
+    obs, info = env.reset(seed=seed, options=options)
+    expert = Expert(env, cfg)
+    expert.reset()
+    rgb, state, actions, labels = [obs["rgb"]], [obs["state"]], [], []
+    terminated = truncated = False
+    while not (terminated or truncated):
+        action, index = expert.act()
+        obs, _, terminated, truncated, info = env.step(expert.noisy(action))
+        actions.append(action.astype(np.float32))
+        labels.append(index)
+        rgb.append(obs["rgb"])
+        state.append(obs["state"])
+    return Demo(np.stack(rgb), np.stack(state), np.stack(actions), np.array(labels, np.int16), expert.plan,
+                bool(info["success"]), info)

@@ -1,0 +1,302 @@
+"""`MiniWaveEnv`: the gymnasium environment (registered as `pivot_r/MiniWave-v0`).
+
+Action: (dx, dy, dz, droll, dpitch, dyaw, gripper) in [-1, 1]^7. The first six move a target pose of
+the `grip` site by at most `max_pos_step` metres / `max_rot_step` radians per step (world frame); the
+last is an absolute gripper command, -1 open ... +1 closed. Damped-least-squares IK turns the target
+pose into joint targets for the Panda's position servos. The target is clamped to stay within a few
+centimetres of the measured pose, so pushing against the table cannot wind it up.
+Observation: {"rgb": policy-camera image uint8 HxWx3, "state": float32[7]} with state
+S = (x, y, z, roll, pitch, yaw, gripper opening in [0, 1]) of the grip site (angles relative to the
+top-down grasp orientation). Control runs at `control_hz` (dt = timestep * frame_skip).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import gymnasium
+import mujoco
+import numpy as np
+from gymnasium import spaces
+
+from .. import primitives
+from . import grasp, ik, objects as objs, scene, tasks
+from .skills import DOOR_SKILLS, SKILLS
+
+# Per-skill step limits (truncation), about 1.6x the expert's longest demonstration at 10 Hz.
+STEP_LIMITS: dict[str, int] = {
+    "pick": 80, "place": 50, "move_near": 140, "open_door": 130, "close_door": 120,
+    "push_front": 80, "push_aside": 80, "knock_over": 80,
+}
+WORKSPACE_LOW = np.array([0.25, -0.38, 0.005])
+WORKSPACE_HIGH = np.array([0.80, 0.38, 0.55])
+HOME_POS = np.array([0.45, 0.0, 0.30])
+FINGER_OPEN = 0.04
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    image_size: int = 224           # policy camera, square
+    control_hz: float = 10.0        # policy rate; frame_skip = 1 / (control_hz * timestep)
+    timestep: float = 0.002         # physics step (s)
+    max_pos_step: float = 0.02      # metres per step at |action| = 1
+    max_rot_step: float = 0.1       # radians per step at |action| = 1
+    wrist_camera: bool = False      # add obs["rgb_wrist"]
+    render_obs: bool = True         # False skips rendering (obs["rgb"] is black): for benchmarks only
+    split: str = "train"            # instruction phrasings: "train" or held-out "test"
+    step_limits: dict = field(default_factory=lambda: dict(STEP_LIMITS))
+
+
+def _policy_option() -> mujoco.MjvOption:
+    opt = mujoco.MjvOption()
+    opt.geomgroup[:] = [0, 0, 1, 1, 0, 0]  # collision meshes + scene: ~6x cheaper than visual meshes
+    return opt
+
+
+def _picture_option() -> mujoco.MjvOption:
+    opt = mujoco.MjvOption()
+    opt.geomgroup[:] = [1, 0, 1, 0, 0, 0]
+    return opt
+
+
+class MiniWaveEnv(gymnasium.Env):
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
+
+    def __init__(self, render_mode: str | None = None, config: EnvConfig | None = None, **overrides):
+        cfg = replace(config or EnvConfig(), **overrides)
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode must be None or 'rgb_array', not {render_mode!r}")
+        self.cfg, self.render_mode = cfg, render_mode
+        self.model = mujoco.MjModel.from_xml_string(scene.build_mjcf(scene.SceneConfig(timestep=cfg.timestep)))
+        self.data = mujoco.MjData(self.model)
+        self.frame_skip = max(1, int(round(1.0 / (cfg.control_hz * cfg.timestep))))
+        self.dt = self.model.opt.timestep * self.frame_skip
+        m = self.model
+        self._arm_q = np.array([m.jnt_qposadr[m.joint(f"robot:panda0_joint{i}").id] for i in range(1, 8)])
+        self._arm_d = np.array([m.jnt_dofadr[m.joint(f"robot:panda0_joint{i}").id] for i in range(1, 8)])
+        self._finger_q = np.array([m.jnt_qposadr[m.joint(f"robot:panda0_finger_joint{i}").id] for i in (1, 2)])
+        self._door_q = m.jnt_qposadr[m.joint("door_hinge").id]
+        self._grip = m.site("grip").id
+        self._obj_body = {o.name: m.body("obj_" + o.name.replace(" ", "_")).id for o in objs.CATALOG}
+        self._obj_q = {o.name: m.jnt_qposadr[m.joint("obj_" + o.name.replace(" ", "_")).id] for o in objs.CATALOG}
+        self._finger_geoms = {g for g in range(m.ngeom) if m.body(m.geom_bodyid[g]).name.endswith("finger")}
+        self._table_geom = m.geom("table").id
+        self._key_light = m.light("key").id
+        q_guess = np.array([0.0, -0.3, 0.0, -2.3, 0.0, 0.5, 0.0])
+        self.ik = ik.DifferentialIK(m, "grip", self._arm_q, self._arm_d, q_guess, ik.IKConfig())
+        self.q_home = ik.DifferentialIK(m, "grip", self._arm_q, self._arm_d, q_guess,
+                                        ik.IKConfig(iterations=300)).solve(q_guess, HOME_POS, ik.R_DOWN)
+        self.ik.q_home = self.q_home
+        s = cfg.image_size
+        self.observation_space = spaces.Dict({
+            "rgb": spaces.Box(0, 255, (s, s, 3), np.uint8),
+            "state": spaces.Box(-np.inf, np.inf, (7,), np.float32),
+            **({"rgb_wrist": spaces.Box(0, 255, (s, s, 3), np.uint8)} if cfg.wrist_camera else {}),
+        })
+        self.action_space = spaces.Box(-1.0, 1.0, (7,), np.float32)
+        self._renderer: mujoco.Renderer | None = None
+        self._picture_renderer: mujoco.Renderer | None = None
+        self.task: tasks.Task | None = None
+
+    # ------------------------------------------------------------------------------------------- reset
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        options = dict(options or {})
+        unknown = set(options) - {"level", "skill", "variation", "target", "objects", "task", "split"}
+        if unknown:
+            raise ValueError(f"unknown reset option(s) {sorted(unknown)}; use level, skill, variation, target, "
+                             "objects, split or task")
+        if "task" in options:
+            task = options["task"]
+        else:
+            rng = self.np_random
+            skill = options.get("skill") or str(rng.choice(SKILLS))
+            level = options.get("level") or int(rng.integers(1, 5))
+            task = tasks.sample_task(rng, level, skill, options.get("variation", "seen"),
+                                     options.get("split", self.cfg.split), target=options.get("target"),
+                                     object_names=options.get("objects"))
+        self.task = task
+        self._build_scene(task)
+        self.steps = 0
+        return self._obs(), self._info()
+
+    def _build_scene(self, task: tasks.Task) -> None:
+        m, d = self.model, self.data
+        mujoco.mj_resetData(m, d)
+        d.qpos[self._arm_q] = self.q_home
+        d.qpos[self._finger_q] = FINGER_OPEN
+        d.qpos[self._door_q] = task.door_angle
+        for o in objs.CATALOG:  # everything parked; the scene's objects are then put on the table
+            adr = self._obj_q[o.name]
+            d.qpos[adr:adr + 3] = m.body_pos[self._obj_body[o.name]]
+            d.qpos[adr + 3:adr + 7] = (1, 0, 0, 0)
+        for p in task.placements:
+            spec = objs.get(p.name)
+            adr = self._obj_q[p.name]
+            d.qpos[adr:adr + 3] = (p.x, p.y, scene.TABLE_TOP + spec.height / 2 + 0.002)
+            d.qpos[adr + 3:adr + 7] = (np.cos(p.yaw / 2), 0, 0, np.sin(p.yaw / 2))
+        m.geom_matid[self._table_geom] = m.mat(f"table{task.table}").id
+        self._set_light(0.0)
+        self.q_target = self.q_home.copy()
+        self.gripper_cmd = -1.0
+        if task.skill == "place":
+            self._start_holding(task)
+        self.target_pos, self.target_rot = self._grip_pose()
+        d.ctrl[:7] = self.q_target
+        d.ctrl[7:9] = FINGER_OPEN * (1 - (self.gripper_cmd + 1) / 2)
+        mujoco.mj_forward(m, d)
+        self._settle(0.3)
+        self.target_pos, self.target_rot = self._grip_pose()
+        self._start = {n: d.xpos[self._obj_body[n]].copy() for n in task.object_names}
+
+    def _start_holding(self, task: tasks.Task) -> None:
+        """`place` starts with the object in the closed gripper, 12 cm above where it will be put."""
+        spec = objs.get(task.target)
+        p = task.placements[0]
+        grip_z = grasp.grasp_height(spec) + 0.12
+        yaw = grasp.grasp_yaw(spec, p.yaw, 0.0)
+        self.q_target = self.ik.solve(self.q_home, np.array([p.x, p.y, grip_z]), ik.rot_xyz(0, 0, yaw) @ ik.R_DOWN)
+        d = self.data
+        d.qpos[self._arm_q] = self.q_target
+        adr = self._obj_q[task.target]
+        d.qpos[adr:adr + 3] = (p.x, p.y, 0.12 + spec.height / 2 + 0.002)
+        self.gripper_cmd = 1.0
+        d.qpos[self._finger_q] = min(FINGER_OPEN, spec.width / 2 + 0.004)
+
+    def _settle(self, seconds: float) -> None:
+        for _ in range(int(seconds / self.model.opt.timestep)):
+            mujoco.mj_step(self.model, self.data)
+
+    def _set_light(self, t: float) -> None:
+        intensity, az, el = self.task.light
+        if self.task.changing_light:  # slow drift of brightness and direction within one episode
+            intensity = intensity * (1.0 + 0.45 * np.sin(0.6 * t))
+            az = az + 0.5 * t
+        m = self.model
+        m.light_diffuse[self._key_light] = intensity
+        m.light_dir[self._key_light] = (np.cos(az) * np.cos(el) * 0.5, np.sin(az) * np.cos(el) * 0.5, -np.sin(el))
+
+    # -------------------------------------------------------------------------------------------- step
+    def step(self, action):
+        if self.task is None:
+            raise RuntimeError("call reset() before step()")
+        a = np.clip(np.asarray(action, dtype=np.float64).reshape(7), -1.0, 1.0)
+        cfg = self.cfg
+        pos = self.target_pos + a[:3] * cfg.max_pos_step
+        rot = ik.rot_xyz(*(a[3:6] * cfg.max_rot_step)) @ self.target_rot
+        measured, _ = self._grip_pose()
+        lead = pos - measured
+        if np.linalg.norm(lead) > 0.04:  # anti wind-up: the target may lead the hand by 4 cm at most
+            pos = measured + lead * (0.04 / np.linalg.norm(lead))
+        self.target_pos = np.clip(pos, WORKSPACE_LOW, WORKSPACE_HIGH)
+        self.target_rot = rot
+        self.q_target = self.ik.solve(self.q_target, self.target_pos, self.target_rot)
+        self.gripper_cmd = float(a[6])
+        d = self.data
+        d.ctrl[:7] = self.q_target
+        d.ctrl[7:9] = FINGER_OPEN * (1 - (self.gripper_cmd + 1) / 2)
+        for _ in range(self.frame_skip):
+            mujoco.mj_step(self.model, d)
+        self.steps += 1
+        if self.task.changing_light:
+            self._set_light(self.steps * self.dt)
+        info = self._info()
+        terminated = bool(info["success"])
+        truncated = self.steps >= cfg.step_limits[self.task.skill]
+        return self._obs(), float(terminated), terminated, truncated, info
+
+    # ------------------------------------------------------------------------------------ measurements
+    def _grip_pose(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.data.site_xpos[self._grip].copy(), self.data.site_xmat[self._grip].reshape(3, 3).copy()
+
+    def state(self) -> np.ndarray:
+        pos, rot = self._grip_pose()
+        opening = self.data.qpos[self._finger_q].sum() / (2 * FINGER_OPEN)
+        return np.concatenate([pos, ik.site_pose_rpy(rot), [opening]]).astype(np.float32)
+
+    def door_angle(self) -> float:
+        return float(self.data.qpos[self._door_q])
+
+    def object_pose(self, name: str) -> tuple[np.ndarray, np.ndarray]:
+        b = self._obj_body[name]
+        return self.data.xpos[b].copy(), self.data.xmat[b].reshape(3, 3).copy()
+
+    def handle_pos(self) -> np.ndarray:
+        return self.data.site_xpos[self.model.site("handle").id].copy()
+
+    def touching_gripper(self, name: str) -> bool:
+        b = self._obj_body[name]
+        for c in self.data.contact[: self.data.ncon]:
+            g1, g2 = c.geom1, c.geom2
+            if (self.model.geom_bodyid[g1] == b and g2 in self._finger_geoms) or (
+                    self.model.geom_bodyid[g2] == b and g1 in self._finger_geoms):
+                return True
+        return False
+
+    def _object_state(self, name: str | None) -> tasks.ObjectState | None:
+        if name is None or name == "door":
+            return None
+        pos, rot = self.object_pose(name)
+        return tasks.ObjectState(pos, rot[:, 2].copy(), self._start[name], objs.get(name).height / 2,
+                                 self.touching_gripper(name))
+
+    def measure(self) -> tasks.Measurement:
+        t = self.task
+        return tasks.Measurement(self._object_state(t.target), self._object_state(t.second),
+                                 float(np.degrees(self.door_angle())), t.direction)
+
+    def scene_objects(self) -> list[dict]:
+        out = []
+        for name in self.task.object_names:
+            spec = objs.get(name)
+            out.append({"name": name, "category": spec.category, "color": spec.color, "shape": spec.shape,
+                        "size": spec.size, "position": self.object_pose(name)[0].round(4).tolist(),
+                        "functions": list(spec.functions)})
+        return out
+
+    def _info(self) -> dict:
+        t = self.task
+        return {
+            "instruction": t.instruction, "skill": t.skill, "level": t.level, "target": t.target,
+            "second": t.second, "direction": t.direction, "variation": t.variation,
+            "success": tasks.success(t.skill, self.measure()), "objects": self.scene_objects(),
+            "plan": primitives.plan(t.skill, t.target, t.second, t.direction),  # privileged: labelling only
+            "door_angle": float(np.degrees(self.door_angle())),
+        }
+
+    # --------------------------------------------------------------------------------------- rendering
+    def _obs(self) -> dict:
+        obs = {"rgb": self.render_camera("policy"), "state": self.state()}
+        if self.cfg.wrist_camera:
+            obs["rgb_wrist"] = self.render_camera("wrist")
+        return obs
+
+    def render_camera(self, camera: str = "policy") -> np.ndarray:
+        """Training cameras draw the low-poly collision meshes (cheap); see `picture` for nicer images."""
+        s = self.cfg.image_size
+        if not self.cfg.render_obs:
+            return np.zeros((s, s, 3), np.uint8)
+        if self._renderer is None:
+            self._renderer = mujoco.Renderer(self.model, s, s)
+            self._policy_opt = _policy_option()
+        self._renderer.update_scene(self.data, camera=camera, scene_option=self._policy_opt)
+        return self._renderer.render().copy()
+
+    def picture(self, camera: str = "overview", width: int = 480, height: int = 360) -> np.ndarray:
+        """A picture with the Panda's visual meshes, for notebooks and README figures."""
+        if self._picture_renderer is None or (self._picture_renderer.width, self._picture_renderer.height) != (width, height):
+            if self._picture_renderer is not None:
+                self._picture_renderer.close()
+            self._picture_renderer = mujoco.Renderer(self.model, height, width)
+        self._picture_renderer.update_scene(self.data, camera=camera, scene_option=_picture_option())
+        return self._picture_renderer.render().copy()
+
+    def render(self):
+        if self.render_mode == "rgb_array":
+            return self.picture()
+        return None
+
+    def close(self):
+        for r in (self._renderer, self._picture_renderer):
+            if r is not None:
+                r.close()
+        self._renderer = self._picture_renderer = None

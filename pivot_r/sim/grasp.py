@@ -1,0 +1,31 @@
+"""Where the fingertips go to hold an object: shared by the expert and by `place`'s starting grasp."""
+from __future__ import annotations
+
+import numpy as np
+
+from .objects import ObjectSpec
+
+PALM_ABOVE_PADS = 0.085   # the palm sits this far above the fingertip pads (the `grip` site)
+PAD_CLEARANCE = 0.018     # lowest pad height that keeps the fingertips off the table
+
+
+def grasp_height(spec: ObjectSpec) -> float:
+    """Pad height for a top-down grasp: mid-height, but low enough on tall objects that the palm clears
+    their top, and high enough that the fingertips clear the table."""
+    h = spec.height
+    return float(max(PAD_CLEARANCE, min(0.5 * h, h - 0.03 if h < PALM_ABOVE_PADS else 0.6 * h)))
+
+
+def grasp_yaw(spec: ObjectSpec, object_yaw: float, current_yaw: float) -> float:
+    """Gripper yaw for a grasp: fingers across a box's faces (or away from a mug's handle), choosing
+    among the symmetric solutions the one closest to the current yaw so the wrist turns least."""
+    if spec.shape == "box":
+        # the fingers close along the gripper's y axis; span the box's shorter side
+        base = object_yaw + (0.0 if spec.half_size[1] <= spec.half_size[0] else np.pi / 2)
+        candidates = base + np.arange(-2, 3) * np.pi
+    elif spec.handle:  # handle on the mug's local +y: close the fingers along local x, clear of it
+        base = object_yaw + np.pi / 2
+        candidates = base + np.arange(-2, 3) * np.pi
+    else:
+        return float(current_yaw)
+    return float(candidates[np.argmin(np.abs(candidates - current_yaw))])

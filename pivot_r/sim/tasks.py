@@ -1,0 +1,274 @@
+"""Task sampling (which objects, where, which instruction) and the per-skill success checks.
+
+A `Task` is everything `reset` needs to lay out a scene deterministically; it is drawn from a seeded
+generator, so the same seed gives the same task bit for bit. Layout is rejection sampling with
+per-skill constraints that keep each skill physically feasible (room behind an object to push it,
+room ahead of a tall object to fall, the door's swing kept clear), and the instruction generator is
+asked to refer to the target uniquely; scenes where it cannot are redrawn.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import instructions as instr
+from . import objects as objs
+from . import scene
+from .skills import DOOR_SKILLS, check_level, check_skill
+
+# Where objects may stand (world metres). x is bounded by the Panda's comfortable reach in front and
+# by the cabinet behind; the policy camera frames this area.
+X_RANGE = (0.36, 0.62)
+Y_RANGE = (-0.26, 0.26)
+GRIPPER_CLEARANCE = 0.075  # free gap between objects so open fingers fit between them
+DOOR_SWING_RADIUS = scene.DOOR_WIDTH + 0.08
+
+
+@dataclass(frozen=True)
+class Variation:
+    name: str
+    tables: tuple[int, ...]              # indices into scene.TABLES
+    changing_light: bool                 # light intensity/direction drift during the episode
+    distractors: tuple[int, int]         # inclusive range of non-target objects at levels 2-4
+
+
+VARIATIONS: dict[str, Variation] = {
+    "seen": Variation("seen", tuple(range(scene.N_TRAIN_TABLES)), False, (2, 3)),
+    "unseen_table": Variation("unseen_table", tuple(range(scene.N_TRAIN_TABLES, len(scene.TABLES))), False, (2, 3)),
+    "changing_light": Variation("changing_light", tuple(range(scene.N_TRAIN_TABLES)), True, (2, 3)),
+    "more_distractors": Variation("more_distractors", tuple(range(scene.N_TRAIN_TABLES)), False, (4, 5)),
+}
+
+
+def get_variation(name: str) -> Variation:
+    if name not in VARIATIONS:
+        raise ValueError(f"unknown variation {name!r}; choose one of: {', '.join(VARIATIONS)}")
+    return VARIATIONS[name]
+
+
+@dataclass(frozen=True)
+class Placement:
+    name: str
+    x: float
+    y: float
+    yaw: float
+
+
+@dataclass(frozen=True)
+class Task:
+    level: int
+    skill: str
+    target: str                  # object name, or "door"
+    second: str | None           # object B of move_near
+    direction: str | None        # "left" | "right" for push_aside
+    placements: tuple[Placement, ...]
+    instruction: str
+    table: int
+    light: tuple[float, float, float]   # key-light intensity, azimuth, elevation (rad)
+    changing_light: bool
+    door_angle: float            # initial hinge angle (rad)
+    variation: str = "seen"
+    split: str = "train"
+
+    @property
+    def object_names(self) -> tuple[str, ...]:
+        return tuple(p.name for p in self.placements)
+
+
+def eligible_targets(skill: str) -> list[str]:
+    """Objects that this skill can be demonstrated on (a sphere cannot be knocked over)."""
+    if skill in ("push_front", "push_aside"):
+        return [o.name for o in objs.CATALOG if not o.rolls]
+    if skill == "knock_over":
+        return [o.name for o in objs.CATALOG if o.tall]
+    return [o.name for o in objs.CATALOG]
+
+
+def _target_region(task_skill: str, spec: objs.ObjectSpec, direction: str | None) -> tuple[tuple, tuple]:
+    (x0, x1), (y0, y1) = X_RANGE, Y_RANGE
+    if task_skill == "push_front":      # 10 cm forward must stay clear of the cabinet
+        x1 = min(x1, 0.52)
+    elif task_skill == "knock_over":    # it falls forward: keep its length in front of it free
+        x1 = min(x1, scene.CAB_FRONT_X - spec.height - 0.04)
+    elif task_skill == "push_aside":    # room on the side it is pushed to and behind the push
+        y0, y1 = (-0.12, 0.10) if direction == "left" else (-0.10, 0.12)
+    elif task_skill == "place":         # it is lowered from above: stay near the middle
+        x0, x1, y0, y1 = 0.40, 0.60, -0.18, 0.18
+    return (x0, x1), (y0, y1)
+
+
+def _keep_outs(skill: str, target: Placement | None, spec: objs.ObjectSpec | None, direction: str | None):
+    """Discs (cx, cy, r) that other objects must not overlap: paths the expert's hand or the object takes."""
+    discs = []
+    if skill in DOOR_SKILLS:
+        hinge = np.array([scene.CAB_FRONT_X, scene.CAB_HINGE_Y])
+        discs.append((*hinge, DOOR_SWING_RADIUS))
+        discs.append((0.62, 0.0, 0.1))  # the hand's approach to the handle
+    elif target is not None and spec is not None:
+        d = {"push_front": (1, 0), "knock_over": (1, 0), "push_aside": (0, 1 if direction == "left" else -1)}.get(skill)
+        if d is not None:  # the swept corridor: behind (hand start) to past the end position
+            reach = (spec.height + 0.05) if skill == "knock_over" else 0.16
+            for s in np.linspace(-0.09, reach, 6):
+                discs.append((target.x + d[0] * s, target.y + d[1] * s, spec.footprint_radius + 0.01))
+    return discs
+
+
+def _free(x, y, r, placed: list[tuple[float, float, float]], discs) -> bool:
+    for px, py, pr in placed:
+        if np.hypot(x - px, y - py) < r + pr + GRIPPER_CLEARANCE:
+            return False
+    for cx, cy, cr in discs:
+        if np.hypot(x - cx, y - cy) < r + cr:
+            return False
+    # the cabinet's footprint (its front face at CAB_FRONT_X)
+    if x + r > scene.CAB_FRONT_X - 0.02 and y + r > scene.CAB_HINGE_Y - 0.02:
+        return False
+    return True
+
+
+def _yaw(rng, spec: objs.ObjectSpec) -> float:
+    return float(rng.uniform(-np.pi, np.pi)) if (spec.shape == "box" or spec.handle) else 0.0
+
+
+def _layout(rng, skill, names, target, second, direction) -> list[Placement] | None:
+    placed: list[tuple[float, float, float]] = []
+    out: list[Placement] = []
+    door = skill in DOOR_SKILLS
+    discs = _keep_outs(skill, None, None, None) if door else []
+    for name in names:
+        spec = objs.get(name)
+        r = spec.footprint_radius
+        if name == target and not door:
+            (x0, x1), (y0, y1) = _target_region(skill, spec, direction)
+        else:
+            (x0, x1), (y0, y1) = X_RANGE, Y_RANGE
+        for _ in range(60):
+            x, y = float(rng.uniform(x0, x1)), float(rng.uniform(y0, y1))
+            # B must leave A room to be set down beside it
+            if name == second and np.hypot(x - out[0].x, y - out[0].y) < 0.16:
+                continue
+            if _free(x, y, r, placed, discs):
+                break
+        else:
+            return None
+        p = Placement(name, x, y, _yaw(rng, spec))
+        out.append(p)
+        placed.append((x, y, r))
+        if name == target and not door:  # the target is placed first, so later objects respect its corridor
+            discs = _keep_outs(skill, p, spec, direction)
+    return out
+
+
+def sample_task(rng: np.random.Generator, level: int, skill: str, variation: str = "seen", split: str = "train",
+                target: str | None = None, object_names: list[str] | None = None, max_tries: int = 200) -> Task:
+    """Draw a feasible task. `target` / `object_names` pin the target and the scene's objects."""
+    level, skill, var = check_level(level), check_skill(skill), get_variation(variation)
+    if split not in ("train", "test"):
+        raise ValueError(f"split must be 'train' or 'test', not {split!r}")
+    door = skill in DOOR_SKILLS
+    if target is not None and not door:
+        objs.get(target)
+        if target not in eligible_targets(skill):
+            raise ValueError(f"{target!r} cannot be used for {skill!r}; eligible: {', '.join(eligible_targets(skill))}")
+    if object_names is not None:
+        for n in object_names:
+            objs.get(n)
+        if target is not None and not door and target not in object_names:
+            raise ValueError(f"target {target!r} is not in the scene: its objects are {', '.join(object_names)}")
+    for _ in range(max_tries):
+        tgt, second, direction = ("door" if door else target), None, None
+        if object_names is not None:
+            names = list(object_names)
+            if not door and tgt is None:
+                tgt = str(rng.choice([n for n in names if n in eligible_targets(skill)]))
+        else:
+            if not door and tgt is None:
+                tgt = str(rng.choice(eligible_targets(skill)))
+            others = [o.name for o in objs.CATALOG if o.name != tgt]
+            n_more = 0 if level == 1 else int(rng.integers(var.distractors[0], var.distractors[1] + 1))
+            if skill == "move_near":
+                n_more = max(n_more, 1)
+            if door and level == 1:
+                n_more = 0
+            names = ([] if door else [tgt]) + [str(n) for n in rng.choice(others, size=n_more, replace=False)]
+        if skill == "move_near":
+            second = names[1] if object_names is None else str(rng.choice([n for n in names if n != tgt]))
+            if objs.get(tgt).footprint_radius + objs.get(second).footprint_radius > 0.075:
+                if object_names is not None:
+                    raise ValueError(f"{tgt!r} and {second!r} are too wide to stand within 10 cm of each other")
+                continue
+            names = [tgt, second] + [n for n in names if n not in (tgt, second)]
+        if skill == "push_aside":
+            direction = str(rng.choice(["left", "right"]))
+        placements = _layout(rng, skill, names, tgt, second, direction)
+        if placements is None:
+            continue
+        scene_objects = [instr.SceneObject(objs.get(p.name), np.array([p.x, p.y, objs.get(p.name).height / 2]))
+                         for p in placements]
+        try:
+            text = instr.make_instruction(level, skill, scene_objects, rng, split=split,
+                                          target=None if door else tgt, second=second, direction=direction)
+        except instr.InstructionError:
+            if object_names is not None and level <= 2:
+                raise
+            continue
+        light = (float(rng.uniform(0.45, 0.65)), float(rng.uniform(-np.pi, np.pi)), float(rng.uniform(1.0, 1.35)))
+        door_angle = float(rng.uniform(0.0, 0.05)) if skill != "close_door" else float(rng.uniform(1.45, 1.62))
+        return Task(level, skill, tgt, second, direction, tuple(placements), text, int(rng.choice(var.tables)),
+                    light, var.changing_light, door_angle, var.name, split)
+    raise RuntimeError(f"could not sample a feasible {skill!r} task at level {level} in {max_tries} tries")
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# Success checks: functions of what the simulator measures, so a test can drive them with real rollouts.
+
+@dataclass
+class ObjectState:
+    pos: np.ndarray        # world centre
+    up: np.ndarray         # the object's local z axis in world
+    start: np.ndarray      # centre when the episode began
+    rest_z: float          # centre height when standing on the table
+    touched_by_gripper: bool
+
+    @property
+    def tilt(self) -> float:
+        return float(np.degrees(np.arccos(np.clip(self.up[2], -1.0, 1.0))))
+
+    @property
+    def on_table(self) -> bool:
+        return self.pos[2] < self.rest_z + 0.015
+
+
+@dataclass
+class Measurement:
+    """What the success checks look at, read off the simulator by the env each step."""
+    target: ObjectState | None
+    second: ObjectState | None
+    door_angle_deg: float
+    direction: str | None = None
+    extras: dict = field(default_factory=dict)
+
+
+def success(skill: str, m: Measurement) -> bool:
+    t, b = m.target, m.second
+    if skill == "pick":
+        return t.pos[2] - t.rest_z >= 0.10
+    if skill == "place":
+        return t.on_table and t.tilt < 15 and not t.touched_by_gripper
+    if skill == "move_near":
+        moved = np.linalg.norm((t.pos - t.start)[:2]) > 0.05
+        near = np.linalg.norm((t.pos - b.pos)[:2]) < 0.10
+        return bool(moved and near and t.on_table and not t.touched_by_gripper)
+    if skill == "open_door":
+        return m.door_angle_deg > 80
+    if skill == "close_door":
+        return m.door_angle_deg < 10
+    if skill == "push_front":
+        return t.pos[0] - t.start[0] >= 0.10
+    if skill == "push_aside":
+        dy = t.pos[1] - t.start[1]
+        return dy >= 0.10 if m.direction == "left" else dy <= -0.10
+    if skill == "knock_over":
+        return t.tilt > 60 and t.pos[2] < t.rest_z
+    raise ValueError(f"unknown skill {skill!r}")

@@ -112,8 +112,13 @@ class Expert:
 
     def _move_to(self, pos, yaw: float, gripper: float, tol: float | None = None):
         pos, rot = np.asarray(pos, float), ik.rot_xyz(0, 0, yaw) @ ik.R_DOWN
+        trail = []
         for _ in range(self.cfg.max_motion_steps):
-            if self._reached(pos, rot, tol):
+            grip = self.env._grip_pose()[0]
+            trail.append(grip)
+            # stalled close to the goal (a contact holds the hand): good enough, move on
+            stalled = len(trail) > 4 and np.linalg.norm(trail[-5] - grip) < 0.001 and np.linalg.norm(grip - pos) < 0.02
+            if self._reached(pos, rot, tol) or stalled:
                 return
             yield self._action_towards(pos, rot, gripper)
 
@@ -257,7 +262,7 @@ class Expert:
         d = self._push_dir(next(p for p in self.plan if p.name == "push"))  # start behind, w.r.t. the push
         knock = self.env.task.skill == "knock_over"
         z = (pos[2] - spec.height / 2) + (0.75 * spec.height if knock else max(grasp.PAD_CLEARANCE + 0.006, min(0.03, 0.5 * spec.height)))
-        start = pos[:2] - d[:2] * (spec.width / 2 + 0.03)
+        start = pos[:2] - d[:2] * (spec.footprint_radius + 0.045)  # clear of a rotated box's corners
         yaw = float(np.arctan2(d[1], d[0]))  # the closed fingers' wide side faces the push
         travel = max(self._tallest(), z) + self.cfg.clearance
         yield from self._approach([start[0], start[1], z], yaw, CLOSED, travel)

@@ -193,8 +193,9 @@ def check_claim(e, t, objs, level, anchor_cache):
             assert in_cone(t), e.text
             assert not any(in_cone(i) for i in range(len(objs)) if i not in (a, t)), e.text
         # The anchor phrase is itself one of the anchor's own (non-relational) unique descriptions.
-        anchor_texts = anchor_cache.setdefault(anchor, [x.text for x in I.describe(4, anchor, objs)
-                                                        if x.kind != "relation"])
+        if anchor not in anchor_cache:
+            anchor_cache[anchor] = [x.text for x in I.describe(4, anchor, objs) if x.kind != "relation"]
+        anchor_texts = anchor_cache[anchor]
         assert any(e.text.endswith(x) for x in anchor_texts), e.text
     else:
         raise AssertionError(f"unknown kind {e.kind}")

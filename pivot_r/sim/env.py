@@ -89,7 +89,8 @@ class MiniWaveEnv(gymnasium.Env):
         s = cfg.image_size
         self.observation_space = spaces.Dict({
             "rgb": spaces.Box(0, 255, (s, s, 3), np.uint8),
-            "state": spaces.Box(-np.inf, np.inf, (7,), np.float32),
+            "state": spaces.Box(np.array([-2, -2, -2, -np.pi, -np.pi, -np.pi, 0], np.float32),
+                                np.array([2, 2, 2, np.pi, np.pi, np.pi, 1], np.float32), dtype=np.float32),
             **({"rgb_wrist": spaces.Box(0, 255, (s, s, 3), np.uint8)} if cfg.wrist_camera else {}),
         })
         self.action_space = spaces.Box(-1.0, 1.0, (7,), np.float32)
@@ -258,7 +259,7 @@ class MiniWaveEnv(gymnasium.Env):
         return {
             "instruction": t.instruction, "skill": t.skill, "level": t.level, "target": t.target,
             "second": t.second, "direction": t.direction, "variation": t.variation,
-            "success": tasks.success(t.skill, self.measure()), "objects": self.scene_objects(),
+            "success": bool(tasks.success(t.skill, self.measure())), "objects": self.scene_objects(),
             "plan": primitives.plan(t.skill, t.target, t.second, t.direction),  # privileged: labelling only
             "door_angle": float(np.degrees(self.door_angle())),
         }

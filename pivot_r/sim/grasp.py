@@ -10,10 +10,10 @@ PAD_CLEARANCE = 0.018     # lowest pad height that keeps the fingertips off the 
 
 
 def grasp_height(spec: ObjectSpec) -> float:
-    """Pad height for a top-down grasp: mid-height, but low enough on tall objects that the palm clears
-    their top, and high enough that the fingertips clear the table."""
+    """Pad height for a top-down grasp: mid-height, but high enough on tall objects that the palm stays
+    1.5 cm above their top, and never so low that the fingertips touch the table."""
     h = spec.height
-    return float(max(PAD_CLEARANCE, min(0.5 * h, h - 0.03 if h < PALM_ABOVE_PADS else 0.6 * h)))
+    return float(max(PAD_CLEARANCE, 0.5 * h, h - PALM_ABOVE_PADS + 0.015))
 
 
 def grasp_yaw(spec: ObjectSpec, object_yaw: float, current_yaw: float) -> float:

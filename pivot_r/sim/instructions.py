@@ -226,7 +226,7 @@ TEMPLATES: dict[int, dict[str, dict[str, tuple[str, ...]]]] = {
             "pick": ("Could you please go grab {t} for me?", "I'm looking for {t}; please pick it up.",
                      "I need {t}. Can you lift it off the table?", "Find {t} and pick it up, please."),
             "place": ("You're holding {t}; put it down on the table.",
-                      "I don't need {t} in your hand anymore, set it on the table.",
+                      "You have {t} in your hand; set it on the table, please.",
                       "That's {t} in your gripper. Place it back on the table, please.",
                       "The gripper has {t} in it; rest it on the table."),
             "move_near": ("Take {t} and put it close to {b}.", "I want {t} right beside {b}; please move it there.",
@@ -272,7 +272,7 @@ TEMPLATES: dict[int, dict[str, dict[str, tuple[str, ...]]]] = {
                           "Take {t} over to {b}."),
             "open_door": ("Open {door}.", "Pull open {door}.", "Could you swing open {door}?",
                           "Please open up {door}."),
-            "close_door": ("Close {door}.", "Push shut {door}.", "Could you push closed {door}?",
+            "close_door": ("Close {door}.", "Push shut {door}.", "Could you shut {door} for me?",
                            "Please swing shut {door}."),
             "push_front": ("Push {t} forward.", "Slide {t} away from you.", "Give {t} a push toward the back of the table.",
                            "Shove {t} a bit farther away."),
@@ -396,10 +396,14 @@ def _attribute_exprs(t: int, objects: Sequence[SceneObject]) -> list[Expression]
     if not any(s.color == c for s in others):
         out += [Expression(f"the {c} {w}", "colour", (c,)) for w in ("object", "thing", "one")]
     if not any(s.color == c and s.shape == spec.shape for s in others):
-        out += [Expression(f"the {c} {w}", "colour_shape", (c, spec.shape)) for w in _SHAPE_NOUNS[spec.shape]]
+        # "round" is an adjective and goes before the colour in English ("the round red object").
+        forms = (f"the round {c} object", f"the {c} sphere") if spec.shape == "sphere" else \
+            tuple(f"the {c} {w}" for w in _SHAPE_NOUNS[spec.shape])
+        out += [Expression(x, "colour_shape", (c, spec.shape)) for x in forms]
     mates = [s for s in others if s.color == c]
     if mates and all(abs(s.height - spec.height) >= SIZE_WORD_GAP and s.size != spec.size for s in mates):
-        out += [Expression(f"the {spec.size} {c} {w}", "colour_size", (c, spec.size)) for w in ("object", "one")]
+        size = "medium-sized" if spec.size == "medium" else spec.size
+        out += [Expression(f"the {size} {c} {w}", "colour_size", (c, spec.size)) for w in ("object", "one")]
     if others and not any(s.shape == spec.shape for s in others):
         out += [Expression(p, "shape", (spec.shape,)) for p in _ONLY_SHAPE[spec.shape]]
 
@@ -502,8 +506,9 @@ def describe(level: int, target: str, objects: Sequence[SceneObject], *, spatial
             out += _spatial_exprs(t, objects) + _relation_exprs(t, objects, ex)
     if level >= 3:
         # Belt and braces: no level-3/4 phrase may contain any scene object's name or synonym.
-        banned = [n for o in objects for n in names_of(o.spec)]
-        out = [e for e in out if not any(mentions(e.text, n) for n in banned)]
+        banned = re.compile(r"\b(?:" + "|".join(re.escape(n.lower()) for o in objects for n in names_of(o.spec))
+                            + r")\b")
+        out = [e for e in out if not banned.search(e.text.lower())]
     seen: set[str] = set()
     unique = []
     for e in out:

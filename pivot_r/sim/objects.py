@@ -3,8 +3,8 @@
 Every object carries the words that instructions are made of (name, category, colour, shape, size,
 function/intent phrases, appearance phrases) next to the geometry that the simulator builds, so the
 language side and the physics side can never disagree about what is on the table.
-Sizes are MuJoCo half-sizes in metres; the Panda's fingers open to about 8 cm, so every graspable
-object is at most 7 cm across where it is gripped.
+Sizes are MuJoCo half-sizes in metres; the Panda's open fingers leave a 7.8 cm gap, so every object
+is at most 6.6 cm across where it is gripped (IK tracking error and yaw error eat the rest).
 """
 from __future__ import annotations
 
@@ -64,13 +64,13 @@ class ObjectSpec:
 
 
 CATALOG: tuple[ObjectSpec, ...] = (
-    ObjectSpec("milk carton", "drink", "white", (0.95, 0.95, 0.92, 1), "box", (0.032, 0.032, 0.09), 0.25,
+    ObjectSpec("milk carton", "drink", "white", (0.95, 0.95, 0.92, 1), "box", (0.028, 0.028, 0.09), 0.25,
                ("something to pour on my cereal", "a dairy drink full of calcium", "something to add to my coffee"),
                ("the white carton", "the tall white box"), ("milk",)),
     ObjectSpec("yogurt cup", "snack", "pink", (0.95, 0.55, 0.7, 1), "cylinder", (0.03, 0.035), 0.12,
                ("a creamy snack I can eat with a spoon", "something for a light breakfast", "a cultured dairy treat"),
                ("the short pink tub", "the little pink pot"), ("yogurt", "yoghurt")),
-    ObjectSpec("cola can", "drink", "red", (0.8, 0.08, 0.08, 1), "cylinder", (0.032, 0.062), 0.2,
+    ObjectSpec("cola can", "drink", "red", (0.8, 0.08, 0.08, 1), "cylinder", (0.03, 0.062), 0.2,
                ("a fizzy drink", "something sweet and sparkling to drink", "a caffeinated soft drink"),
                ("the red can", "the shiny red cylinder"), ("soda can", "coke")),
     ObjectSpec("juice bottle", "drink", "orange", (1.0, 0.55, 0.05, 1), "cylinder", (0.03, 0.08), 0.22,
@@ -82,13 +82,13 @@ CATALOG: tuple[ObjectSpec, ...] = (
     ObjectSpec("glue stick", "tool", "purple", (0.55, 0.25, 0.8, 1), "cylinder", (0.014, 0.05), 0.05,
                ("something to stick paper together", "something for my craft project", "the thing I use to paste photos in an album"),
                ("the thin purple stick", "the slim purple tube"), ("gluestick", "glue")),
-    ObjectSpec("chips tube", "snack", "yellow", (0.95, 0.8, 0.1, 1), "cylinder", (0.033, 0.1), 0.18,
+    ObjectSpec("chips tube", "snack", "yellow", (0.95, 0.8, 0.1, 1), "cylinder", (0.03, 0.1), 0.18,
                ("a salty snack", "something crunchy to munch on", "a snack for movie night"),
                ("the tall yellow tube", "the yellow cylinder"), ("chips", "crisps tube", "pringles")),
-    ObjectSpec("coffee mug", "container", "white", (0.9, 0.88, 0.8, 1), "cylinder", (0.033, 0.045), 0.18,
+    ObjectSpec("coffee mug", "container", "white", (0.9, 0.88, 0.8, 1), "cylinder", (0.03, 0.045), 0.18,
                ("something to hold a hot drink", "something I can sip my tea from", "something to drink hot chocolate from"),
                ("the white thing with a handle", "the short white cylinder with a handle"), ("mug", "cup"), handle=True),
-    ObjectSpec("apple", "fruit", "red", (0.75, 0.1, 0.12, 1), "sphere", (0.035,), 0.15,
+    ObjectSpec("apple", "fruit", "red", (0.75, 0.1, 0.12, 1), "sphere", (0.033,), 0.15,
                ("a piece of fruit", "a healthy snack that keeps the doctor away", "something sweet and crunchy from a tree"),
                ("the round red thing", "the round red fruit"), ("red apple",)),
     ObjectSpec("sponge", "tool", "yellow", (0.98, 0.9, 0.35, 1), "box", (0.045, 0.03, 0.02), 0.03,
@@ -97,7 +97,7 @@ CATALOG: tuple[ObjectSpec, ...] = (
     ObjectSpec("toy block", "toy", "green", (0.2, 0.7, 0.25, 1), "box", (0.025, 0.025, 0.025), 0.06,
                ("something a child can stack", "a piece for building a tower", "something a toddler plays with"),
                ("the small green cube", "the green cube-shaped piece"), ("block", "wooden block")),
-    ObjectSpec("tennis ball", "toy", "green", (0.7, 0.9, 0.2, 1), "sphere", (0.032,), 0.06,
+    ObjectSpec("tennis ball", "toy", "green", (0.7, 0.9, 0.2, 1), "sphere", (0.03,), 0.06,
                ("something to play fetch with the dog", "something to hit with a racket", "something to throw and catch"),
                ("the fuzzy green sphere", "the small round green thing"), ("ball",)),
 )

@@ -77,6 +77,9 @@ def _panda_parts() -> tuple[str, str, str]:
     assets = _inner((d / "assets.xml").read_text())
     assets = re.sub(r"<option[^>]*/>", "", assets)
     assets = re.sub(r"<size[^>]*/>", "", assets)
+    # Opaque finger capsules: transparent geoms are depth-sorted and blended, which costs the software
+    # renderer more than the rest of the policy image together.
+    assets = assets.replace('rgba="0.5 0.6 0.7 .4"', 'rgba="0.5 0.6 0.7 1"')
     chain = _inner((d / "chain.xml").read_text())
     # Gravity compensation: joint position servos then track IK targets without a sag that depends
     # on the pose, which keeps the end-effector step size what the action says it is.
@@ -148,7 +151,7 @@ def build_mjcf(cfg: SceneConfig = SceneConfig()) -> str:
     return f"""<mujoco model="miniwave">
   <compiler angle="radian" meshdir="{meshdir}" autolimits="true"/>
   <option timestep="{cfg.timestep}" integrator="implicitfast" cone="elliptic" impratio="5"/>
-  <visual><global offwidth="640" offheight="480"/><quality shadowsize="0"/>
+  <visual><global offwidth="640" offheight="480"/><quality shadowsize="0" numslices="12" numstacks="6"/>
     <headlight ambient="0.35 0.35 0.35" diffuse="0.4 0.4 0.4"/></visual>
   <statistic center="0.45 0 0.2" extent="1.0"/>
   {assets}

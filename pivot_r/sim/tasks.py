@@ -109,8 +109,11 @@ def _keep_outs(skill: str, target: Placement | None, spec: objs.ObjectSpec | Non
         d = {"push_front": (1, 0), "knock_over": (1, 0), "push_aside": (0, 1 if direction == "left" else -1)}.get(skill)
         if d is not None:  # the swept corridor: behind (hand start) to past the end position
             reach = (spec.height + 0.05) if skill == "knock_over" else 0.16
-            for s in np.linspace(-0.09, reach, 6):
-                discs.append((target.x + d[0] * s, target.y + d[1] * s, spec.footprint_radius + 0.01))
+            for s in np.linspace(-0.12, reach, 7):  # wide enough for the hand, not just the object
+                discs.append((target.x + d[0] * s, target.y + d[1] * s, spec.footprint_radius + 0.04))
+            # where the hand comes down behind the object: its 20 cm long side must not land on a neighbour
+            back = spec.footprint_radius + 0.045
+            discs.append((target.x - d[0] * back, target.y - d[1] * back, 0.10))
     return discs
 
 

@@ -1,0 +1,55 @@
+# pivot_r — the two commands:  make demo   and   make test
+# Both create .venv when it is missing (idempotent: a second run reuses it).
+PY      ?= python3
+VENV    := .venv
+BIN     := $(VENV)/bin
+PYTHON  := $(BIN)/python
+STAMP   := $(VENV)/.installed
+export MUJOCO_GL ?= egl
+export PIP_DISABLE_PIP_VERSION_CHECK := 1
+
+.PHONY: setup demo test test-unit test-notebooks check-notebooks bench browser strip clean-data
+
+setup: $(STAMP)
+
+# Re-install only when the pins change. pip keeps its cache (~/.cache/pip), so CI's fresh clones
+# install in minutes; the editable install puts `pivot_r` on the venv's path.
+$(STAMP): requirements.txt pyproject.toml
+	test -x $(PYTHON) || $(PY) -m venv $(VENV)
+	$(PYTHON) -m pip install -q --upgrade pip
+	$(PYTHON) -m pip install -q -r requirements.txt
+	$(PYTHON) -m pip install -q --no-deps -e .
+	touch $(STAMP)
+
+# Headless Chromium (Debian's package) for the viewer test that screenshots an exported replay.
+browser:
+	@command -v chromium >/dev/null 2>&1 || { \
+	  echo "installing Debian's chromium for the viewer's browser test"; \
+	  (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null) || \
+	  { echo "could not install chromium: run as root, or set PIVOT_R_SKIP_BROWSER=1 to skip that test"; exit 1; }; }
+
+# The main job at smoke size (< 10 min on 2 cores): a small dataset, the expert's success table and a
+# MeshCat HTML replay. Set PIVOT_R_SMOKE=0 for the full size.
+demo: setup
+	PIVOT_R_SMOKE=$${PIVOT_R_SMOKE:-1} $(PYTHON) -m pivot_r.demo
+
+test: setup browser check-notebooks test-unit test-notebooks
+
+test-unit: setup
+	PIVOT_R_SMOKE=1 $(PYTHON) -m pytest tests -q
+
+test-notebooks: setup
+	PIVOT_R_SMOKE=1 $(PYTHON) -m pytest --nbmake --nbmake-timeout=1200 notebooks -q
+
+# Notebooks are committed without outputs (nbstripout); CI fails otherwise.
+check-notebooks: setup
+	$(PYTHON) -m pivot_r.notebook_check notebooks
+
+strip: setup
+	$(BIN)/nbstripout notebooks/*.ipynb
+
+bench: setup
+	$(PYTHON) -m pivot_r.bench sim
+
+clean-data:
+	rm -rf data/*.hdf5 data/cache data/checkpoints

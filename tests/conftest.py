@@ -1,0 +1,40 @@
+"""Shared fixtures. Everything here is built by the project itself (no downloads)."""
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("PIVOT_R_SMOKE", "1")
+
+import pytest
+
+import pivot_r  # noqa: F401  (sets MUJOCO_GL before mujoco is imported)
+
+
+@pytest.fixture(scope="session")
+def env():
+    from pivot_r.sim.env import MiniWaveEnv
+
+    e = MiniWaveEnv(image_size=64)
+    yield e
+    e.close()
+
+
+@pytest.fixture(scope="session")
+def fast_env():
+    """No rendering: for rollouts whose images nobody looks at."""
+    from pivot_r.sim.env import MiniWaveEnv
+
+    e = MiniWaveEnv(render_obs=False)
+    yield e
+    e.close()
+
+
+@pytest.fixture(scope="session")
+def small_dataset(tmp_path_factory):
+    from pivot_r.collect import collect
+
+    out = tmp_path_factory.mktemp("data") / "small.hdf5"
+    summary = collect([1, 2], ["pick", "push_front"], 1, seed=3, out=out, workers=1, image_size=64,
+                      valid_fraction=0.0, progress=False)
+    assert summary["kept"] >= 3, summary
+    return out

@@ -1,0 +1,119 @@
+"""MiniWave env: gymnasium API, determinism, camera framing, clear errors, no MuJoCo warnings."""
+from __future__ import annotations
+
+import gymnasium
+import mujoco
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+from pivot_r.sim import objects, tasks
+from pivot_r.sim.env import MiniWaveEnv
+from pivot_r.sim.skills import SKILLS
+
+
+def test_registered_env_passes_check_env():
+    env = gymnasium.make("pivot_r/MiniWave-v0", image_size=64)
+    check_env(env.unwrapped, skip_render_check=True)
+    env.close()
+
+
+def test_seeded_reset_and_steps_are_bit_for_bit_reproducible():
+    a, b = MiniWaveEnv(image_size=64), MiniWaveEnv(image_size=64)
+    opts = {"level": 3, "skill": "move_near"}
+    (oa, ia), (ob, ib) = a.reset(seed=11, options=opts), b.reset(seed=11, options=opts)
+    assert ia["instruction"] == ib["instruction"]
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        act = rng.uniform(-1, 1, 7).astype(np.float32)
+        oa, *_ = a.step(act)
+        ob, *_ = b.step(act)
+        assert np.array_equal(oa["rgb"], ob["rgb"]) and np.array_equal(oa["state"], ob["state"])
+    assert np.array_equal(a.data.qpos, b.data.qpos)
+    other, _ = b.reset(seed=12, options=opts)
+    assert not np.array_equal(other["rgb"], a.reset(seed=11, options=opts)[0]["rgb"])
+
+
+def test_observation_and_info_contents(env):
+    obs, info = env.reset(seed=0, options={"level": 2, "skill": "pick"})
+    assert obs["rgb"].shape == (64, 64, 3) and obs["rgb"].dtype == np.uint8
+    assert obs["state"].shape == (7,) and obs["state"].dtype == np.float32
+    assert obs["rgb"].std() > 5, "the policy image should show a scene, not a flat colour"
+    for key in ("instruction", "skill", "target", "success", "objects", "plan"):
+        assert key in info
+    assert info["target"] in [o["name"] for o in info["objects"]]
+    for o in info["objects"]:
+        assert set(o) >= {"name", "category", "color", "shape", "size", "position", "functions"}
+        assert len(o["functions"]) >= 3
+    assert info["success"] is False
+
+
+def test_policy_camera_frames_the_workspace(env):
+    """A 32-px patch of a 224-px image should cover ~8-10 cm of table, and the whole object area is in view."""
+    m, d = env.model, env.data
+    cam = m.camera("policy").id
+    fovy = np.radians(m.cam_fovy[cam])
+    pos, rot = d.cam_xpos[cam], d.cam_xmat[cam].reshape(3, 3)
+    centre = np.array([np.mean(tasks.X_RANGE), 0.0, 0.0])
+    depth = -(rot.T @ (centre - pos))[2]
+    patch = 2 * depth * np.tan(fovy / 2) / 7
+    assert 0.08 <= patch <= 0.10, f"a 32-px patch covers {100 * patch:.1f} cm"
+    for x in tasks.X_RANGE:
+        for y in tasks.Y_RANGE:
+            p = rot.T @ (np.array([x, y, 0.0]) - pos)
+            u, v = p[0] / -p[2], p[1] / -p[2]
+            assert max(abs(u), abs(v)) < np.tan(fovy / 2), f"table corner {(x, y)} is outside the policy image"
+
+
+@pytest.mark.parametrize("options, message", [
+    ({"skill": "fly"}, "unknown skill"),
+    ({"skill": "pick", "level": 5}, "unknown instruction level"),
+    ({"skill": "pick", "variation": "underwater"}, "unknown variation"),
+    ({"skill": "pick", "target": "banana"}, "unknown object"),
+    ({"skill": "pick", "level": 2, "target": "apple", "objects": ["milk carton", "cola can"]}, "not in the scene"),
+    ({"skill": "knock_over", "target": "apple"}, "cannot be used"),
+    ({"skil": "pick"}, "unknown reset option"),
+])
+def test_bad_arguments_raise_clear_errors(env, options, message):
+    with pytest.raises(ValueError, match=message):
+        env.reset(seed=0, options=options)
+
+
+def test_pinned_scene_uses_given_objects(env):
+    names = ["milk carton", "cola can", "sponge"]
+    _, info = env.reset(seed=1, options={"skill": "pick", "level": 2, "target": "cola can", "objects": names})
+    assert sorted(o["name"] for o in info["objects"]) == sorted(names) and info["target"] == "cola can"
+
+
+@pytest.mark.parametrize("variation", list(tasks.VARIATIONS))
+def test_variations_change_what_they_say(env, variation):
+    _, info = env.reset(seed=4, options={"skill": "pick", "level": 2, "variation": variation})
+    task = env.task
+    var = tasks.VARIATIONS[variation]
+    assert task.table in var.tables
+    assert var.distractors[0] <= len(task.placements) - 1 <= var.distractors[1]
+    if var.changing_light:
+        before = env.model.light_diffuse[env._key_light].copy()
+        for _ in range(5):
+            env.step(np.zeros(7))
+        assert not np.allclose(before, env.model.light_diffuse[env._key_light])
+
+
+@pytest.mark.parametrize("skill", SKILLS)
+def test_random_control_raises_no_mujoco_warning(fast_env, skill):
+    """Menagerie's habit: every scene survives random control without a single MuJoCo warning."""
+    env = fast_env
+    env.reset(seed=5, options={"skill": skill, "level": 3})
+    rng = np.random.default_rng(1)
+    for _ in range(10):  # 1 s of simulated time
+        env.step(rng.uniform(-1, 1, 7))
+    counts = {mujoco.mjtWarning(i).name: int(env.data.warning[i].number) for i in range(len(env.data.warning))}
+    assert not any(counts.values()), counts
+
+
+def test_catalogue_has_words_for_every_level():
+    assert len(objects.CATALOG) >= 12
+    for o in objects.CATALOG:
+        assert len(o.functions) >= 3 and len(o.appearance) >= 2, o.name
+        across = 2 * min(o.half_size[:2]) if o.shape == "box" else o.width  # boxes are gripped across the short side
+        assert across <= 0.066, f"{o.name} is too wide for the Panda's fingers"

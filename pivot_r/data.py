@@ -5,6 +5,7 @@ Layout (robomimic-like):
     /data/demo_N/obs/state      (T+1, 7) float32  S = (x, y, z, roll, pitch, yaw, gripper opening)
     /data/demo_N/actions        (T, 7) float32    clean expert actions in [-1, 1]
     /data/demo_N/primitive      (T,) int16        index into the demo's plan (attribute "plan", JSON)
+    /data/demo_N/states         (T+1, nq) float64 MuJoCo qpos, for replays (MeshCat) and analysis
     /data/demo_N/waypoints/<p>  (T,) int32        M_t frame index for each labelling policy p
     demo attributes: instruction, level, skill, target, second, direction, seed, variation, split, plan
     /mask/train, /mask/valid    demo names
@@ -61,6 +62,7 @@ class DatasetWriter:
         g.create_dataset("obs/state", data=demo.state.astype(np.float32))
         g.create_dataset("actions", data=demo.actions.astype(np.float32))
         g.create_dataset("primitive", data=demo.primitive.astype(np.int16))
+        g.create_dataset("states", data=demo.qpos, compression="gzip")
         for policy, frames in wp.label_all(demo.primitive, demo.state).items():
             g.create_dataset(f"waypoints/{policy}", data=frames.astype(np.int32))
         g.attrs["plan"] = json.dumps([asdict(p) for p in demo.plan])
@@ -154,6 +156,8 @@ def load_demo(path: str | Path, name: str) -> dict:
         check_demo(path, f, name)
         g = f["data"][name]
         out = {k: _read(path, g, k, name) for k in REQUIRED}
+        if "states" in g:
+            out["states"] = _read(path, g, "states", name)
         out["waypoints"] = {p: _read(path, g, f"waypoints/{p}", name) for p in g.get("waypoints", {})}
         out["attrs"] = dict(g.attrs)
         out["plan"] = [prims.Primitive(**p) for p in json.loads(g.attrs["plan"])]

@@ -46,6 +46,7 @@ class Demo:
     actions: np.ndarray          # (T, 7) float32, the clean expert actions
     primitive: np.ndarray        # (T,) int: index into `plan` of the primitive producing each action
     plan: list[prims.Primitive]
+    qpos: np.ndarray             # (T+1, nq) float64 simulator positions: replays, the MeshCat viewer
     success: bool
     info: dict = field(default_factory=dict)
 
@@ -234,7 +235,14 @@ class Expert:
         grip = self.env._grip_pose()[0]
         offset = pos_a[:2] - grip[:2]  # where the object sits in the hand
         goal = [spot[0] - offset[0], spot[1] - offset[1], grip[2]]
-        yield from self._move_to(goal, self._yaw(), CLOSED, tol=0.008)
+        # turn the hand so its 20 cm long side is across the line to B: lowering A must not hit B's top
+        u = pos_b[:2] - spot
+        yaw = float(np.arctan2(u[1], u[0]))
+        candidates = yaw + np.array([-2, -1, 0, 1, 2]) * np.pi
+        if spec_a.shape == "box" or spec_a.handle:  # a held box keeps its grasp yaw (turning would swing it)
+            candidates = np.array([self._yaw()])
+        yaw = float(candidates[np.argmin(np.abs(candidates - self._yaw()))])
+        yield from self._move_to(goal, yaw, CLOSED, tol=0.008)
 
     def _move_down(self, name: str):
         spec, pos, _ = self._obj(name)
@@ -261,7 +269,9 @@ class Expert:
         spec, pos, _ = self._obj(prim.target)
         d = self._push_dir(next(p for p in self.plan if p.name == "push"))  # start behind, w.r.t. the push
         knock = self.env.task.skill == "knock_over"
-        z = (pos[2] - spec.height / 2) + (0.75 * spec.height if knock else max(grasp.PAD_CLEARANCE + 0.006, min(0.03, 0.5 * spec.height)))
+        bottom = pos[2] - spec.height / 2
+        # knock: push near the top so it tips rather than slides; push: low, below the centre of mass
+        z = bottom + (0.85 * spec.height if knock else max(grasp.PAD_CLEARANCE + 0.006, min(0.03, 0.5 * spec.height)))
         start = pos[:2] - d[:2] * (spec.footprint_radius + 0.045)  # clear of a rotated box's corners
         yaw = float(np.arctan2(d[1], d[0]))  # the closed fingers' wide side faces the push
         travel = max(self._tallest(), z) + self.cfg.clearance
@@ -273,7 +283,7 @@ class Expert:
         lateral = np.array([-d[1], d[0]])
         grip0 = self.env._grip_pose()[0]
         knock = self.env.task.skill == "knock_over"
-        goal_dist = 0.12 if knock else self.cfg.push_distance
+        goal_dist = 0.15 if knock else self.cfg.push_distance
         rot = ik.rot_xyz(0, 0, self._yaw()) @ ik.R_DOWN
         for _ in range(self.cfg.max_motion_steps):
             _, pos, _ = self._obj(prim.target)
@@ -286,7 +296,8 @@ class Expert:
                 return
             # stay on the object's centre line so it is pushed straight rather than spun away
             target_xy = grip0[:2] + d * (ahead + 0.03) + lateral * float((pos[:2] - grip0[:2]) @ lateral)
-            goal = np.array([target_xy[0], target_xy[1], grip0[2]])
+            # a knock rises as it goes, following the top of the tipping object instead of sliding under it
+            goal = np.array([target_xy[0], target_xy[1], grip0[2] + (0.3 * max(ahead, 0.0) if knock else 0.0)])
             yield self._action_towards(goal, rot, CLOSED, max_step=0.015)
 
     def _close_to_handle(self):
@@ -322,6 +333,7 @@ def record_demo(env: MiniWaveEnv, seed: int, options: dict, cfg: ExpertConfig = 
     expert = Expert(env, cfg)
     expert.reset()
     rgb, state, actions, labels = [obs["rgb"]], [obs["state"]], [], []
+    qpos = [env.unwrapped.data.qpos.copy()]
     terminated = truncated = False
     while not (terminated or truncated):
         action, index = expert.act()
@@ -330,5 +342,6 @@ def record_demo(env: MiniWaveEnv, seed: int, options: dict, cfg: ExpertConfig = 
         labels.append(index)
         rgb.append(obs["rgb"])
         state.append(obs["state"])
+        qpos.append(env.unwrapped.data.qpos.copy())
     return Demo(np.stack(rgb), np.stack(state), np.stack(actions), np.array(labels, np.int16), expert.plan,
-                bool(info["success"]), info)
+                np.stack(qpos), bool(info["success"]), info)

@@ -50,7 +50,7 @@ HANDLE_TOP = 0.22
 class SceneConfig:
     timestep: float = 0.002      # physics step (s); 2 ms keeps finger contacts stable
     image_size: int = 224        # policy camera resolution (square)
-    policy_fovy: float = 30.0    # degrees; frames the reachable table, ~9.5 cm per 32-px patch
+    policy_fovy: float = 28.0    # degrees; frames the reachable table, ~9.3 cm per 32-px patch
 
 
 def franka_assets_dir() -> Path:
@@ -99,8 +99,10 @@ def _object_body(spec: objs.ObjectSpec, index: int) -> str:
     name = spec.name.replace(" ", "_")
     rgba = " ".join(f"{c:.3f}" for c in spec.rgba)
     z = FLOOR_Z + spec.height / 2 + 0.001
+    # spheres get rolling friction: real apples and balls settle instead of rolling forever
+    rolling = ' condim="6" friction="1.0 0.01 0.004"' if spec.rolls else ""
     geoms = (f'<geom name="{name}" type="{spec.shape}" size="{size}" rgba="{rgba}" mass="{spec.mass}" '
-             f'class="object"/>')
+             f'class="object"{rolling}/>')
     if spec.handle:
         r, hz = spec.half_size
         geoms += (f'<geom name="{name}_handle" type="box" size="0.006 0.012 {hz * 0.6:.4f}" pos="0 {r + 0.01:.4f} 0" '

@@ -91,8 +91,9 @@ def _target_region(task_skill: str, spec: objs.ObjectSpec, direction: str | None
         x1 = min(x1, 0.52)
     elif task_skill == "knock_over":    # it falls forward: keep its length in front of it free
         x1 = min(x1, scene.CAB_FRONT_X - spec.height - 0.04)
-    elif task_skill == "push_aside":    # room on the side it is pushed to and behind the push
-        y0, y1 = (-0.12, 0.10) if direction == "left" else (-0.10, 0.12)
+    elif task_skill == "push_aside":    # room on the side it is pushed to and behind the push; the hand,
+        y0, y1 = (-0.12, 0.10) if direction == "left" else (-0.10, 0.12)  # turned sideways, clear of the door
+        x1 = min(x1, 0.55)
     elif task_skill == "place":         # it is lowered from above: stay near the middle
         x0, x1, y0, y1 = 0.40, 0.60, -0.18, 0.18
     return (x0, x1), (y0, y1)

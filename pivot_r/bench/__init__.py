@@ -1,0 +1,6 @@
+"""Benchmarks: `python -m pivot_r.bench sim` (later issues add `model` and `ahe`).
+
+Each prints figures and ratios measured in one run and writes data/results/bench_<name>.json. Timings
+live here rather than in tests: machines are shared and noisy, so a ratio measured in one run is the
+only comparison worth printing.
+"""

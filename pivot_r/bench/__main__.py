@@ -1,0 +1,18 @@
+from __future__ import annotations
+
+import argparse
+import sys
+
+BENCHES = {"sim": "pivot_r.bench.sim"}
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m pivot_r.bench")
+    p.add_argument("name", choices=sorted(BENCHES))
+    args, rest = p.parse_known_args(argv)
+    module = __import__(BENCHES[args.name], fromlist=["main"])
+    return module.main(rest)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

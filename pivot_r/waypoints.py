@@ -17,7 +17,7 @@ import numpy as np
 
 POLICIES: tuple[str, ...] = ("pac+rsc", "pac", "rsc", "next", "interval", "final")
 INTERVAL = 5          # the "interval" ablation: the frame 5 steps ahead
-REST_SPEED = 0.002    # metres per step under which the end effector counts as at rest
+REST_SPEED = 0.005    # metres per step (a quarter of the top speed) under which the hand counts as at rest
 GRIPPER_DELTA = 0.01  # change of opening fraction per step that counts as the gripper moving
 
 

@@ -115,5 +115,4 @@ def test_catalogue_has_words_for_every_level():
     assert len(objects.CATALOG) >= 12
     for o in objects.CATALOG:
         assert len(o.functions) >= 3 and len(o.appearance) >= 2, o.name
-        across = 2 * min(o.half_size[:2]) if o.shape == "box" else o.width  # boxes are gripped across the short side
-        assert across <= 0.066, f"{o.name} is too wide for the Panda's fingers"
+        assert o.grip_width <= 0.066, f"{o.name} is too wide for the Panda's fingers"

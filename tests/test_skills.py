@@ -45,3 +45,12 @@ def test_pushing_the_wrong_way_is_not_push_aside(fast_env):
     assert not success("push_aside", m)
     m.direction = wrong
     assert success("push_aside", m)
+
+
+def test_place_starts_with_every_object_held(fast_env):
+    from pivot_r.sim import objects
+
+    for o in objects.CATALOG:
+        fast_env.reset(seed=2, options={"skill": "place", "level": 1, "target": o.name})
+        pos, _ = fast_env.object_pose(o.name)
+        assert fast_env.touching_gripper(o.name) and pos[2] > o.height / 2 + 0.08, o.name

@@ -29,7 +29,7 @@ STEP_LIMITS: dict[str, int] = {
 }
 WORKSPACE_LOW = np.array([0.25, -0.38, 0.005])
 WORKSPACE_HIGH = np.array([0.80, 0.38, 0.55])
-HOME_POS = np.array([0.45, 0.0, 0.30])
+HOME_POS = np.array([0.22, 0.0, 0.30])  # retracted: the arm starts (mostly) out of the policy view
 FINGER_OPEN = 0.04
 
 
@@ -83,9 +83,10 @@ class MiniWaveEnv(gymnasium.Env):
         self._key_light = m.light("key").id
         q_guess = np.array([0.0, -0.3, 0.0, -2.3, 0.0, 0.5, 0.0])
         self.ik = ik.DifferentialIK(m, "grip", self._arm_q, self._arm_d, q_guess, ik.IKConfig())
-        self.q_home = ik.DifferentialIK(m, "grip", self._arm_q, self._arm_d, q_guess,
-                                        ik.IKConfig(iterations=300)).solve(q_guess, HOME_POS, ik.R_DOWN)
-        self.ik.q_home = self.q_home
+        # a converged solve for poses set directly at reset (home, holding the object for `place`)
+        self._ik_reset = ik.DifferentialIK(m, "grip", self._arm_q, self._arm_d, q_guess, ik.IKConfig(iterations=300))
+        self.q_home = self._ik_reset.solve(q_guess, HOME_POS, ik.R_DOWN)
+        self.ik.q_home = self._ik_reset.q_home = self.q_home
         s = cfg.image_size
         self.observation_space = spaces.Dict({
             "rgb": spaces.Box(0, 255, (s, s, 3), np.uint8),
@@ -155,13 +156,14 @@ class MiniWaveEnv(gymnasium.Env):
         p = task.placements[0]
         grip_z = grasp.grasp_height(spec) + 0.12
         yaw = grasp.grasp_yaw(spec, p.yaw, 0.0)
-        self.q_target = self.ik.solve(self.q_home, np.array([p.x, p.y, grip_z]), ik.rot_xyz(0, 0, yaw) @ ik.R_DOWN)
+        self.q_target = self._ik_reset.solve(self.q_home, np.array([p.x, p.y, grip_z]),
+                                             ik.rot_xyz(0, 0, yaw) @ ik.R_DOWN)
         d = self.data
         d.qpos[self._arm_q] = self.q_target
         adr = self._obj_q[task.target]
         d.qpos[adr:adr + 3] = (p.x, p.y, 0.12 + spec.height / 2 + 0.002)
         self.gripper_cmd = 1.0
-        d.qpos[self._finger_q] = min(FINGER_OPEN, spec.width / 2 + 0.004)
+        d.qpos[self._finger_q] = min(FINGER_OPEN, spec.grip_width / 2 + 0.002)  # touching, so it cannot drop
 
     def _settle(self, seconds: float) -> None:
         for _ in range(int(seconds / self.model.opt.timestep)):

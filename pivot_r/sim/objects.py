@@ -39,6 +39,11 @@ class ObjectSpec:
         return 2 * self.half_size[0]
 
     @property
+    def grip_width(self) -> float:
+        """Extent between the fingers when grasped: a box is gripped across its shorter side."""
+        return 2 * min(self.half_size[:2]) if self.shape == "box" else self.width
+
+    @property
     def footprint_radius(self) -> float:
         """Radius of a disc covering the object seen from above (for non-overlapping layouts)."""
         if self.shape == "box":

@@ -23,7 +23,7 @@ $(STAMP): requirements.txt pyproject.toml
 
 # Headless Chromium (Debian's package) for the viewer test that screenshots an exported replay.
 browser:
-	@command -v chromium >/dev/null 2>&1 || { \
+	@[ "$${PIVOT_R_SKIP_BROWSER:-0}" = 1 ] || command -v chromium >/dev/null 2>&1 || { \
 	  echo "installing Debian's chromium for the viewer's browser test"; \
 	  (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null) || \
 	  { echo "could not install chromium: run as root, or set PIVOT_R_SKIP_BROWSER=1 to skip that test"; exit 1; }; }

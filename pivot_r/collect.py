@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import json
 import multiprocessing as mp
+import signal
 import sys
 import time
 from collections import defaultdict
@@ -135,6 +136,10 @@ def format_summary(summary: dict) -> str:
     return "\n".join(lines)
 
 
+def _interrupt(signum, frame):
+    raise KeyboardInterrupt
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m pivot_r.collect", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -152,6 +157,10 @@ def main(argv=None) -> int:
     p.add_argument("--summary-json", help="also write the summary here (e.g. data/results/expert_success.json)")
     args = p.parse_args(argv)
     skills = list(SKILLS) if args.skills == ["all"] else args.skills
+    # Ctrl-C and `kill` both clean up: no temporary file left, no workers left running. SIGINT is set
+    # explicitly because a process started in the background inherits it ignored.
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, _interrupt)
     try:
         summary = collect(args.levels, skills, args.episodes_per_task, args.seed, args.out, args.workers,
                           args.image_size, args.variation, args.split, args.noise, args.valid_fraction)

@@ -87,16 +87,17 @@ def test_missing_file_is_a_clear_error(tmp_path):
         data.WaypointDataset(tmp_path / "nope.hdf5")
 
 
-def test_interrupted_collect_leaves_no_file(tmp_path):
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_interrupted_collect_leaves_no_file(tmp_path, sig):
     out = tmp_path / "never.hdf5"
     proc = subprocess.Popen([sys.executable, "-m", "pivot_r.collect", "--levels", "1", "--skills", "pick",
-                             "--episodes-per-task", "50", "--image-size", "48", "--out", str(out)],
+                             "--episodes-per-task", "500", "--image-size", "48", "--out", str(out)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, env={**os.environ})
     deadline = time.time() + 120
     while time.time() < deadline and not any(tmp_path.iterdir()):
         time.sleep(0.2)  # wait until the temporary file exists, i.e. collection has started
     time.sleep(2.0)
-    proc.send_signal(signal.SIGINT)
+    proc.send_signal(sig)
     proc.wait(timeout=60)
     assert proc.returncode != 0
     assert list(tmp_path.iterdir()) == [], f"left behind: {list(tmp_path.iterdir())}"

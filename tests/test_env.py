@@ -116,3 +116,11 @@ def test_catalogue_has_words_for_every_level():
     for o in objects.CATALOG:
         assert len(o.functions) >= 3 and len(o.appearance) >= 2, o.name
         assert o.grip_width <= 0.066, f"{o.name} is too wide for the Panda's fingers"
+
+
+def test_optional_wrist_camera():
+    env = MiniWaveEnv(image_size=48, wrist_camera=True)
+    obs, _ = env.reset(seed=0, options={"skill": "pick", "level": 1})
+    assert obs["rgb_wrist"].shape == (48, 48, 3) and env.observation_space.contains(obs)
+    assert not np.array_equal(obs["rgb_wrist"], obs["rgb"])
+    env.close()

@@ -186,6 +186,8 @@ def sample_task(rng: np.random.Generator, level: int, skill: str, variation: str
             names = list(object_names)
             if not door and tgt is None:
                 tgt = str(rng.choice([n for n in names if n in eligible_targets(skill)]))
+            if not door:  # the target is laid out first (see _layout)
+                names = [tgt] + [n for n in names if n != tgt]
         else:
             if not door and tgt is None:
                 tgt = str(rng.choice(eligible_targets(skill)))

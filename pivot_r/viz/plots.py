@@ -35,7 +35,6 @@ def primitive_timeline(ax, primitive: np.ndarray, plan, label: str = ""):
         if end - start >= 4:
             ax.text((start + end) / 2, 0, p.name, ha="center", va="center", fontsize=7)
     ax.set_yticks([0], [label])
-    ax.set_xlim(0, len(primitive))
     return ax
 
 

@@ -8,9 +8,9 @@ STAMP   := $(VENV)/.installed
 export MUJOCO_GL ?= egl
 export PIP_DISABLE_PIP_VERSION_CHECK := 1
 
-.PHONY: setup demo test test-unit test-notebooks check-notebooks bench browser strip clean-data
+.PHONY: setup demo test test-unit test-notebooks check-notebooks bench browser egl strip clean-data
 
-setup: $(STAMP)
+setup: $(STAMP) egl
 
 # Re-install only when the pins change. pip keeps its cache (~/.cache/pip), so CI's fresh clones
 # install in minutes; the editable install puts `pivot_r` on the venv's path.
@@ -20,6 +20,13 @@ $(STAMP): requirements.txt pyproject.toml
 	$(PYTHON) -m pip install -q -r requirements.txt
 	$(PYTHON) -m pip install -q --no-deps -e .
 	touch $(STAMP)
+
+# Offscreen rendering needs Mesa's EGL (Debian: libegl1 + libegl-mesa0 + libgl1-mesa-dri); most images have it.
+egl:
+	@ldconfig -p 2>/dev/null | grep -q 'libEGL.so.1' || { \
+	  echo "installing Mesa's EGL for offscreen MuJoCo rendering"; \
+	  (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq libegl1 libegl-mesa0 libgl1-mesa-dri >/dev/null) || \
+	  { echo "could not install libegl1/libegl-mesa0: install them (or OSMesa and MUJOCO_GL=osmesa) by hand"; exit 1; }; }
 
 # Headless Chromium (Debian's package) for the viewer test that screenshots an exported replay.
 browser:

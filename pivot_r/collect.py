@@ -28,7 +28,6 @@ from .sim.tasks import get_variation
 
 @dataclass(frozen=True)
 class Job:
-    index: int
     level: int
     skill: str
     episode: int
@@ -45,7 +44,7 @@ def make_jobs(levels, skills, episodes: int, seed: int) -> list[Job]:
     for level in levels:
         for skill in skills:
             for k in range(episodes):
-                jobs.append(Job(len(jobs), level, skill, k, episode_seed(seed, level, skill, k)))
+                jobs.append(Job(level, skill, k, episode_seed(seed, level, skill, k)))
     return jobs
 
 
@@ -53,12 +52,21 @@ _ENV = None
 _SETTINGS: dict = {}
 
 
-def _init_worker(settings: dict) -> None:
+def _init_worker(settings: dict, is_subprocess: bool = True) -> None:
     global _ENV, _SETTINGS
     from .sim.env import MiniWaveEnv
 
+    if is_subprocess:  # Ctrl-C is the main process's to handle: it terminates the pool and cleans up
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
     _SETTINGS = settings
     _ENV = MiniWaveEnv(image_size=settings["image_size"], split=settings["split"])
+
+
+def _close_worker() -> None:
+    global _ENV
+    if _ENV is not None:
+        _ENV.close()
+        _ENV = None
 
 
 def _run(job: Job):
@@ -70,6 +78,16 @@ def _run(job: Job):
     return job, demo
 
 
+def check_arguments(levels, skills, episodes: int, variation: str):
+    """Raise ValueError, with what is allowed, for a bad level, skill, episode count or variation."""
+    levels = [check_level(int(lv)) for lv in levels]
+    skills = [check_skill(s) for s in skills]
+    get_variation(variation)
+    if episodes < 1:
+        raise ValueError(f"--episodes-per-task must be >= 1, not {episodes}")
+    return levels, skills
+
+
 def collect(levels, skills, episodes: int, seed: int, out: str | Path, workers: int = 1, image_size: int = 224,
             variation: str = "seen", split: str = "train", noise: float = 0.0, valid_fraction: float = 0.1,
             progress: bool = True) -> dict:
@@ -77,11 +95,7 @@ def collect(levels, skills, episodes: int, seed: int, out: str | Path, workers: 
     from .data import DatasetWriter
     from .sim.env import EnvConfig
 
-    levels = [check_level(int(lv)) for lv in levels]
-    skills = [check_skill(s) for s in skills]
-    get_variation(variation)
-    if episodes < 1:
-        raise ValueError(f"--episodes-per-task must be >= 1, not {episodes}")
+    levels, skills = check_arguments(levels, skills, episodes, variation)
     jobs = make_jobs(levels, skills, episodes, seed)
     settings = {"image_size": image_size, "split": split, "noise": noise, "variation": variation}
     env_config = {**asdict(EnvConfig(image_size=image_size, split=split)), "variation": variation,
@@ -96,7 +110,7 @@ def collect(levels, skills, episodes: int, seed: int, out: str | Path, workers: 
             results = pool.imap(_run, jobs)  # ordered: the file's demo order never depends on timing
         else:
             pool = None
-            _init_worker(settings)
+            _init_worker(settings, is_subprocess=False)
             results = map(_run, jobs)
         try:
             for job, demo in tqdm(results, total=len(jobs), desc="collect", unit="demo", disable=not progress):
@@ -109,12 +123,14 @@ def collect(levels, skills, episodes: int, seed: int, out: str | Path, workers: 
                 info = demo.info
                 meta = {"instruction": info["instruction"], "level": job.level, "skill": job.skill,
                         "target": info["target"], "second": info["second"], "direction": info["direction"],
-                        "seed": job.seed, "variation": variation, "split": split}
+                        "seed": job.seed, "variation": variation, "split": split, "table": info["table"]}
                 writer.add(demo, meta, "valid" if rng.random() < valid_fraction else "train")
         finally:
             if pool is not None:
                 pool.terminate()
                 pool.join()
+            else:
+                _close_worker()
     elapsed = time.time() - t0
     kept = sum(v[1] for v in stats["skill"].values())
     return {"out": str(out), "attempted": len(jobs), "kept": kept, "seconds": round(elapsed, 1),
@@ -162,10 +178,12 @@ def main(argv=None) -> int:
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, _interrupt)
     try:
-        summary = collect(args.levels, skills, args.episodes_per_task, args.seed, args.out, args.workers,
-                          args.image_size, args.variation, args.split, args.noise, args.valid_fraction)
+        check_arguments(args.levels, skills, args.episodes_per_task, args.variation)
     except ValueError as e:
         p.error(str(e))
+    try:
+        summary = collect(args.levels, skills, args.episodes_per_task, args.seed, args.out, args.workers,
+                          args.image_size, args.variation, args.split, args.noise, args.valid_fraction)
     except KeyboardInterrupt:
         print("interrupted: no dataset was written", file=sys.stderr)
         return 130

@@ -7,7 +7,7 @@ Layout (robomimic-like):
     /data/demo_N/primitive      (T,) int16        index into the demo's plan (attribute "plan", JSON)
     /data/demo_N/states         (T+1, nq) float64 MuJoCo qpos, for replays (MeshCat) and analysis
     /data/demo_N/waypoints/<p>  (T,) int32        M_t frame index for each labelling policy p
-    demo attributes: instruction, level, skill, target, second, direction, seed, variation, split, plan
+    demo attributes: instruction, level, skill, target, second, direction, seed, variation, split, table, plan
     /mask/train, /mask/valid    demo names
     file attributes: format_version, env_config (JSON), primitives (JSON), num_demos
 Writes go to a temporary file in the same folder that is renamed into place only when complete, so an
@@ -25,6 +25,8 @@ from typing import Iterator
 
 import h5py
 import numpy as np
+import torch
+import torch.utils.data
 
 from . import primitives as prims
 from . import waypoints as wp
@@ -53,6 +55,7 @@ class DatasetWriter:
         self.file.attrs["primitives"] = json.dumps(prims.PRIMITIVES)
         self.group = self.file.create_group("data")
         self.splits: dict[str, list[str]] = {"train": [], "valid": []}
+        self.closed = False
 
     def add(self, demo: Demo, meta: dict, split: str = "train") -> str:
         name = f"demo_{len(self.group)}"
@@ -73,17 +76,26 @@ class DatasetWriter:
         return name
 
     def close(self) -> Path:
-        for split, names in self.splits.items():
-            self.file.create_dataset(f"mask/{split}", data=np.array(names, dtype="S"))
-        self.file.attrs["num_demos"] = len(self.group)
-        self.file.close()
-        os.chmod(self.tmp, 0o644)  # mkstemp creates files readable by the owner only
-        os.replace(self.tmp, self.path)
+        if self.closed:
+            return self.path
+        try:
+            for split, names in self.splits.items():
+                self.file.create_dataset(f"mask/{split}", data=np.array(names, dtype="S"))
+            self.file.attrs["num_demos"] = len(self.group)
+            self.file.close()
+            os.chmod(self.tmp, 0o644)  # mkstemp creates files readable by the owner only
+            os.replace(self.tmp, self.path)
+        except BaseException:
+            self.abort()
+            raise
+        self.closed = True
         return self.path
 
     def abort(self) -> None:
+        self.closed = True
         try:
-            self.file.close()
+            if self.file.id.valid:
+                self.file.close()
         finally:
             self.tmp.unlink(missing_ok=True)
 
@@ -122,7 +134,7 @@ def open_dataset(path: str | Path) -> Iterator[h5py.File]:
 def check_demo(path, f: h5py.File, name: str) -> int:
     """Validate one demo's structure without reading its frames; returns T."""
     if name not in f["data"]:
-        raise DatasetError(f"{path}: {name}: listed in the split mask but missing from /data")
+        raise DatasetError(f"{path}: no demo named {name!r} ({len(f['data'])} demos in /data)")
     g = f["data"][name]
     missing = [k for k in REQUIRED if k not in g]
     if missing:
@@ -132,7 +144,21 @@ def check_demo(path, f: h5py.File, name: str) -> int:
     for k, n in shapes.items():
         if g[k].shape[0] != n:
             raise DatasetError(f"{path}: {name}: {k} has {g[k].shape[0]} entries, expected {n} for {T} actions")
+    for policy in g.get("waypoints", {}):
+        m = _read(path, g, f"waypoints/{policy}", name)
+        if m.shape != (T,) or (T and (np.any(m <= np.arange(T)) or m.max() > T)):
+            raise DatasetError(f"{path}: {name}: waypoints/{policy} is not a frame in (t, T] for every step t")
+    for key in ("plan", "instruction"):
+        if key not in g.attrs:
+            raise DatasetError(f"{path}: {name}: missing attribute {key!r}")
     return T
+
+
+def _plan(path, g, name: str) -> list[prims.Primitive]:
+    try:
+        return [prims.Primitive(**p) for p in json.loads(g.attrs["plan"])]
+    except (KeyError, TypeError, ValueError) as e:
+        raise DatasetError(f"{path}: {name}: unreadable 'plan' attribute: {e}") from e
 
 
 def demo_names(f: h5py.File, split: str | None = None) -> list[str]:
@@ -160,23 +186,17 @@ def load_demo(path: str | Path, name: str) -> dict:
             out["states"] = _read(path, g, "states", name)
         out["waypoints"] = {p: _read(path, g, f"waypoints/{p}", name) for p in g.get("waypoints", {})}
         out["attrs"] = dict(g.attrs)
-        out["plan"] = [prims.Primitive(**p) for p in json.loads(g.attrs["plan"])]
+        out["plan"] = _plan(path, g, name)
         return out
 
 
 # -------------------------------------------------------------------------------------------- torch Dataset
-def _torch_dataset_base():
-    import torch.utils.data  # imported here: collection workers never need torch
-
-    return torch.utils.data.Dataset
-
-
-class WaypointDataset(_torch_dataset_base()):
+class WaypointDataset(torch.utils.data.Dataset):
     """Samples (O_{t-h+1..t}, S_{t-h+1..t}, instruction, primitive text, A_t, M_t) for one waypoint policy.
 
     `history` frames are padded at the start of a demo by repeating frame 0. Images stay uint8 HxWx3;
-    encoders do their own normalisation. The file is opened lazily in each DataLoader worker (an h5py
-    handle must not cross a fork).
+    encoders do their own normalisation. The file is opened lazily, and again in each process that uses
+    the dataset (an h5py handle must not cross a fork into DataLoader workers).
     """
 
     def __init__(self, path: str | Path, waypoints: str = "pac+rsc", history: int = 3, split: str | None = "train"):
@@ -191,7 +211,7 @@ class WaypointDataset(_torch_dataset_base()):
             for name in demo_names(f, split):
                 T = check_demo(self.path, f, name)
                 g = f["data"][name]
-                plan = [prims.Primitive(**p) for p in json.loads(g.attrs["plan"])]
+                plan = _plan(self.path, g, name)
                 self.meta[name] = {
                     "instruction": str(g.attrs["instruction"]),
                     "primitive": _read(self.path, g, "primitive", name).astype(np.int64),
@@ -202,12 +222,16 @@ class WaypointDataset(_torch_dataset_base()):
                 }
                 self.index.extend((name, t) for t in range(T))
         self._file: h5py.File | None = None
+        self._pid = os.getpid()
 
     def __len__(self) -> int:
         return len(self.index)
 
     def _group(self, name: str):
+        if self._file is not None and self._pid != os.getpid():  # inherited through a fork: reopen
+            self._file = None
         if self._file is None:
+            self._pid = os.getpid()
             try:
                 self._file = h5py.File(self.path, "r")
             except OSError as e:
@@ -215,8 +239,6 @@ class WaypointDataset(_torch_dataset_base()):
         return self._file["data"][name]
 
     def __getitem__(self, i: int) -> dict:
-        import torch
-
         name, t = self.index[i]
         g, meta = self._group(name), self.meta[name]
         frames = np.clip(np.arange(t - self.history + 1, t + 1), 0, None)

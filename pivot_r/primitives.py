@@ -36,11 +36,12 @@ SYNONYMS: dict[str, str] = {
     "lift": "move up", "raise": "move up", "lift up": "move up",
     "lower": "move down", "put down": "move down", "set down": "move down",
     "unclamp": "release", "let go": "release", "drop": "release", "ungrip": "release", "let go of": "release",
-    "turn": "rotate", "twist": "rotate", "shove": "push", "nudge": "push", "knock": "push", "tug": "pull",
+    "turn": "rotate", "twist": "rotate", "shove": "push", "nudge": "push", "knock over": "push", "knock": "push",
+    "tug": "pull",
     "drag": "pull", "shut": "close",
 }
 DIRECTION_SYNONYMS = {"forward": "front", "forwards": "front", "ahead": "front", "backward": "back",
-                      "backwards": "back", "sideways": "left"}
+                      "backwards": "back"}
 
 
 @dataclass(frozen=True)

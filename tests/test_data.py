@@ -41,8 +41,17 @@ def test_torch_dataset_items(small_dataset, policy):
     assert isinstance(item["instruction"], str) and item["primitive"].split()[0] in ("close", "grasp", "move", "push")
     # the first history frames are padded by repeating frame 0
     assert np.array_equal(item["rgb"][0].numpy(), item["rgb"][2].numpy())
+    # later in a demo: the window ends at t, and A_t and M_t line up with t
+    k = next(i for i, (_, t) in enumerate(ds.index) if t == 7)
+    item = ds[k]
     demo = data.load_demo(small_dataset, item["demo"])
-    assert np.array_equal(item["waypoint_rgb"].numpy(), demo["obs/rgb"][demo["waypoints"][policy][0]])
+    assert item["t"] == 7
+    assert np.array_equal(item["rgb"].numpy(), demo["obs/rgb"][5:8])
+    assert np.array_equal(item["state"].numpy(), demo["obs/state"][5:8])
+    assert np.array_equal(item["action"].numpy(), demo["actions"][7])
+    m = waypoints.label(policy, demo["primitive"], demo["obs/state"])[7]
+    assert item["waypoint_index"] == m and np.array_equal(item["waypoint_rgb"].numpy(), demo["obs/rgb"][m])
+    assert item["primitive"] == demo["plan"][demo["primitive"][7]].text
 
 
 def test_same_seed_gives_byte_identical_demos(tmp_path):
@@ -82,9 +91,32 @@ def test_corrupt_demo_names_file_and_demo(small_dataset, tmp_path):
         data.load_demo(broken, "demo_0")
 
 
-def test_missing_file_is_a_clear_error(tmp_path):
+def test_missing_file_is_a_clear_error(tmp_path, small_dataset):
     with pytest.raises(data.DatasetError, match="no such dataset file"):
         data.WaypointDataset(tmp_path / "nope.hdf5")
+    with pytest.raises(data.DatasetError, match="no demo named 'demo_99'"):
+        data.load_demo(small_dataset, "demo_99")
+
+
+def test_bad_waypoints_and_attributes_are_caught(small_dataset, tmp_path):
+    broken = tmp_path / "labels.hdf5"
+    shutil.copy(small_dataset, broken)
+    with h5py.File(broken, "a") as f:
+        f["data/demo_0/waypoints/pac"][0] = 0  # a waypoint that is not in the future
+        del f["data/demo_1"].attrs["plan"]
+    with pytest.raises(data.DatasetError, match=r"labels.hdf5: demo_0: waypoints/pac"):
+        data.load_demo(broken, "demo_0")
+    with pytest.raises(data.DatasetError, match=r"labels.hdf5: demo_1: missing attribute 'plan'"):
+        data.load_demo(broken, "demo_1")
+
+
+def test_dataset_reopens_its_file_after_a_fork(small_dataset):
+    ds = data.WaypointDataset(small_dataset)
+    ds[0]  # opens the file in this process
+    parent_file = ds._file
+    ds._pid = -1  # what a forked DataLoader worker would see
+    ds[1]
+    assert ds._file is not parent_file and ds._pid == os.getpid()
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
@@ -93,13 +125,19 @@ def test_interrupted_collect_leaves_no_file(tmp_path, sig):
     proc = subprocess.Popen([sys.executable, "-m", "pivot_r.collect", "--levels", "1", "--skills", "pick",
                              "--episodes-per-task", "500", "--image-size", "48", "--out", str(out)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, env={**os.environ})
-    deadline = time.time() + 120
-    while time.time() < deadline and not any(tmp_path.iterdir()):
-        time.sleep(0.2)  # wait until the temporary file exists, i.e. collection has started
-    time.sleep(2.0)
-    proc.send_signal(sig)
-    proc.wait(timeout=60)
-    assert proc.returncode != 0
+    try:
+        deadline = time.time() + 120
+        while time.time() < deadline and not any(tmp_path.iterdir()):
+            time.sleep(0.2)  # wait until the temporary file exists, i.e. collection has started
+        assert any(tmp_path.glob(".never.hdf5.*.tmp")), "collection never started writing"
+        time.sleep(2.0)
+        assert proc.poll() is None, "collect finished before it could be interrupted"
+        proc.send_signal(sig)
+        proc.wait(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130, proc.stderr.read().decode()[-2000:]
     assert list(tmp_path.iterdir()) == [], f"left behind: {list(tmp_path.iterdir())}"
 
 

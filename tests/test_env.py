@@ -34,6 +34,31 @@ def test_seeded_reset_and_steps_are_bit_for_bit_reproducible():
     assert not np.array_equal(other["rgb"], a.reset(seed=11, options=opts)[0]["rgb"])
 
 
+def test_nothing_carries_over_between_resets():
+    """Reset, play other variations (tables, changing light), reset the first seed again: same everything."""
+    env = MiniWaveEnv(image_size=64)
+    first, _ = env.reset(seed=11, options={"level": 2, "skill": "pick"})
+    snapshot = (env.data.qpos.copy(), env.model.geom_matid.copy(), env.model.light_dir.copy(),
+                env.model.light_diffuse.copy())
+    for i, variation in enumerate(("unseen_table", "changing_light", "more_distractors")):
+        env.reset(seed=100 + i, options={"level": 3, "skill": "place", "variation": variation})
+        for _ in range(5):
+            env.step(np.ones(7))
+    again, _ = env.reset(seed=11, options={"level": 2, "skill": "pick"})
+    assert np.array_equal(first["rgb"], again["rgb"]) and np.array_equal(first["state"], again["state"])
+    for before, after in zip(snapshot, (env.data.qpos, env.model.geom_matid, env.model.light_dir,
+                                        env.model.light_diffuse)):
+        assert np.array_equal(before, after)
+    env.close()
+
+
+def test_zero_action_keeps_the_arm_still(fast_env):
+    obs, _ = fast_env.reset(seed=0, options={"level": 1, "skill": "pick"})
+    for _ in range(3):
+        nxt, *_ = fast_env.step(np.array([0, 0, 0, 0, 0, 0, -1.0]))
+    assert np.linalg.norm(nxt["state"][:3] - obs["state"][:3]) < 0.003
+
+
 def test_observation_and_info_contents(env):
     obs, info = env.reset(seed=0, options={"level": 2, "skill": "pick"})
     assert obs["rgb"].shape == (64, 64, 3) and obs["rgb"].dtype == np.uint8
@@ -50,6 +75,7 @@ def test_observation_and_info_contents(env):
 
 def test_policy_camera_frames_the_workspace(env):
     """A 32-px patch of a 224-px image should cover ~8-10 cm of table, and the whole object area is in view."""
+    env.reset(seed=0, options={"level": 1, "skill": "pick"})
     m, d = env.model, env.data
     cam = m.camera("policy").id
     fovy = np.radians(m.cam_fovy[cam])
@@ -73,6 +99,10 @@ def test_policy_camera_frames_the_workspace(env):
     ({"skill": "pick", "level": 2, "target": "apple", "objects": ["milk carton", "cola can"]}, "not in the scene"),
     ({"skill": "knock_over", "target": "apple"}, "cannot be used"),
     ({"skil": "pick"}, "unknown reset option"),
+    ({"skill": "pick", "level": 0}, "unknown instruction level"),
+    ({"skill": "knock_over", "objects": ["apple", "sponge"]}, "none of"),
+    ({"skill": "move_near", "objects": ["apple"]}, "at least two objects"),
+    ({"skill": "pick", "objects": ["cola can", "cola can"]}, "once"),
 ])
 def test_bad_arguments_raise_clear_errors(env, options, message):
     with pytest.raises(ValueError, match=message):

@@ -24,18 +24,19 @@ def steps_per_second(render: bool, steps: int, image_size: int = 224, seed: int 
     rng = np.random.default_rng(seed)
     env.reset(seed=seed, options={"skill": "pick", "level": 3})
     env.step(np.zeros(7))  # first render allocates the GL context: not part of the steady state
-    done, t0 = 0, time.perf_counter()
-    while done < steps:
+    elapsed = 0.0
+    for done in range(steps):  # only step() is timed; resets at truncation are not
+        t0 = time.perf_counter()
         _, _, term, trunc, _ = env.step(rng.uniform(-0.3, 0.3, 7))
-        done += 1
+        elapsed += time.perf_counter() - t0
         if term or trunc:
             env.reset(seed=seed + done, options={"skill": "pick", "level": 3})
-    elapsed = time.perf_counter() - t0
     env.close()
     return steps / elapsed
 
 
 def demos_per_minute(workers: int, episodes: int, image_size: int = 224) -> dict:
+    """End to end, as a user sees it: worker start-up, simulation, rendering and HDF5 writing."""
     from ..collect import collect
 
     skills = ["pick", "place", "push_front", "close_door"]

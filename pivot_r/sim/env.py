@@ -22,12 +22,13 @@ from .. import primitives
 from . import grasp, ik, objects as objs, scene, tasks
 from .skills import DOOR_SKILLS, SKILLS
 
-# Per-skill step limits (truncation), about 1.6x the expert's longest demonstration at 10 Hz.
+# Per-skill step limits (truncation) at 10 Hz: at least 1.6x the expert's longest successful demo in the
+# 416-episode measurement of README (pick 46, place 11, move_near 87, doors 56/53, pushes 63/72, knock 36).
 STEP_LIMITS: dict[str, int] = {
-    "pick": 80, "place": 50, "move_near": 140, "open_door": 130, "close_door": 120,
-    "push_front": 80, "push_aside": 80, "knock_over": 80,
+    "pick": 75, "place": 30, "move_near": 140, "open_door": 90, "close_door": 90,
+    "push_front": 100, "push_aside": 115, "knock_over": 60,
 }
-WORKSPACE_LOW = np.array([0.25, -0.38, 0.005])
+WORKSPACE_LOW = np.array([0.15, -0.38, 0.005])  # x from 0.15: the retracted home pose lies inside
 WORKSPACE_HIGH = np.array([0.80, 0.38, 0.55])
 HOME_POS = np.array([0.22, 0.0, 0.30])  # retracted: the arm starts (mostly) out of the policy view
 FINGER_OPEN = 0.04
@@ -66,7 +67,8 @@ class MiniWaveEnv(gymnasium.Env):
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be None or 'rgb_array', not {render_mode!r}")
         self.cfg, self.render_mode = cfg, render_mode
-        self.model = mujoco.MjModel.from_xml_string(scene.build_mjcf(scene.SceneConfig(timestep=cfg.timestep)))
+        self.model = mujoco.MjModel.from_xml_string(
+            scene.build_mjcf(scene.SceneConfig(timestep=cfg.timestep, image_size=cfg.image_size)))
         self.data = mujoco.MjData(self.model)
         self.frame_skip = max(1, int(round(1.0 / (cfg.control_hz * cfg.timestep))))
         self.dt = self.model.opt.timestep * self.frame_skip
@@ -111,8 +113,10 @@ class MiniWaveEnv(gymnasium.Env):
             task = options["task"]
         else:
             rng = self.np_random
-            skill = options.get("skill") or str(rng.choice(SKILLS))
-            level = options.get("level") or int(rng.integers(1, 5))
+            skill = options.get("skill")
+            skill = str(rng.choice(SKILLS)) if skill is None else skill
+            level = options.get("level")
+            level = int(rng.integers(1, 5)) if level is None else level
             task = tasks.sample_task(rng, level, skill, options.get("variation", "seen"),
                                      options.get("split", self.cfg.split), target=options.get("target"),
                                      object_names=options.get("objects"))
@@ -127,11 +131,7 @@ class MiniWaveEnv(gymnasium.Env):
         d.qpos[self._arm_q] = self.q_home
         d.qpos[self._finger_q] = FINGER_OPEN
         d.qpos[self._door_q] = task.door_angle
-        for o in objs.CATALOG:  # everything parked; the scene's objects are then put on the table
-            adr = self._obj_q[o.name]
-            d.qpos[adr:adr + 3] = m.body_pos[self._obj_body[o.name]]
-            d.qpos[adr + 3:adr + 7] = (1, 0, 0, 0)
-        for p in task.placements:
+        for p in task.placements:  # mj_resetData parked every object; the scene's go on the table
             spec = objs.get(p.name)
             adr = self._obj_q[p.name]
             d.qpos[adr:adr + 3] = (p.x, p.y, scene.TABLE_TOP + spec.height / 2 + 0.002)
@@ -239,8 +239,9 @@ class MiniWaveEnv(gymnasium.Env):
         if name is None or name == "door":
             return None
         pos, rot = self.object_pose(name)
-        return tasks.ObjectState(pos, rot[:, 2].copy(), self._start[name], objs.get(name).height / 2,
-                                 self.touching_gripper(name))
+        spec = objs.get(name)
+        return tasks.ObjectState(pos, rot[:, 2].copy(), self._start[name], spec.height / 2,
+                                 self.touching_gripper(name), spec.rolls)
 
     def measure(self) -> tasks.Measurement:
         t = self.task
@@ -263,7 +264,7 @@ class MiniWaveEnv(gymnasium.Env):
             "second": t.second, "direction": t.direction, "variation": t.variation,
             "success": bool(tasks.success(t.skill, self.measure())), "objects": self.scene_objects(),
             "plan": primitives.plan(t.skill, t.target, t.second, t.direction),  # privileged: labelling only
-            "door_angle": float(np.degrees(self.door_angle())),
+            "door_angle": float(np.degrees(self.door_angle())), "table": t.table,
         }
 
     # --------------------------------------------------------------------------------------- rendering

@@ -49,7 +49,7 @@ HANDLE_TOP = 0.22
 @dataclass(frozen=True)
 class SceneConfig:
     timestep: float = 0.002      # physics step (s); 2 ms keeps finger contacts stable
-    image_size: int = 224        # policy camera resolution (square)
+    image_size: int = 224        # policy camera resolution (square); sizes the offscreen buffer
     policy_fovy: float = 28.0    # degrees; frames the reachable table, ~9.3 cm per 32-px patch
 
 
@@ -153,7 +153,7 @@ def build_mjcf(cfg: SceneConfig = SceneConfig()) -> str:
     return f"""<mujoco model="miniwave">
   <compiler angle="radian" meshdir="{meshdir}" autolimits="true"/>
   <option timestep="{cfg.timestep}" integrator="implicitfast" cone="elliptic" impratio="5"/>
-  <visual><global offwidth="640" offheight="480"/><quality shadowsize="0" numslices="12" numstacks="6"/>
+  <visual><global offwidth="{max(640, cfg.image_size)}" offheight="{max(480, cfg.image_size)}"/><quality shadowsize="0" numslices="12" numstacks="6"/>
     <headlight ambient="0.35 0.35 0.35" diffuse="0.4 0.4 0.4"/></visual>
   <statistic center="0.45 0 0.2" extent="1.0"/>
   {assets}

@@ -8,7 +8,7 @@ asked to refer to the target uniquely; scenes where it cannot are redrawn.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -122,13 +122,7 @@ def _free(x, y, r, placed: list[tuple[float, float, float]], discs) -> bool:
     for px, py, pr in placed:
         if np.hypot(x - px, y - py) < r + pr + GRIPPER_CLEARANCE:
             return False
-    for cx, cy, cr in discs:
-        if np.hypot(x - cx, y - cy) < r + cr:
-            return False
-    # the cabinet's footprint (its front face at CAB_FRONT_X)
-    if x + r > scene.CAB_FRONT_X - 0.02 and y + r > scene.CAB_HINGE_Y - 0.02:
-        return False
-    return True
+    return all(np.hypot(x - cx, y - cy) >= r + cr for cx, cy, cr in discs)
 
 
 def _yaw(rng, spec: objs.ObjectSpec) -> float:
@@ -178,8 +172,15 @@ def sample_task(rng: np.random.Generator, level: int, skill: str, variation: str
     if object_names is not None:
         for n in object_names:
             objs.get(n)
+        if len(set(object_names)) != len(object_names):
+            raise ValueError(f"each object can be in a scene once: {list(object_names)}")
         if target is not None and not door and target not in object_names:
             raise ValueError(f"target {target!r} is not in the scene: its objects are {', '.join(object_names)}")
+        if not door and not set(object_names) & set(eligible_targets(skill)):
+            raise ValueError(f"none of {list(object_names)} can be used for {skill!r}; eligible: "
+                             f"{', '.join(eligible_targets(skill))}")
+        if skill == "move_near" and len(object_names) < 2:
+            raise ValueError("move_near needs at least two objects in the scene (A and B)")
     for _ in range(max_tries):
         tgt, second, direction = ("door" if door else target), None, None
         if object_names is not None:
@@ -236,6 +237,7 @@ class ObjectState:
     start: np.ndarray      # centre when the episode began
     rest_z: float          # centre height when standing on the table
     touched_by_gripper: bool
+    rolls: bool = False    # a sphere: no "upright" for it
 
     @property
     def tilt(self) -> float:
@@ -253,15 +255,15 @@ class Measurement:
     second: ObjectState | None
     door_angle_deg: float
     direction: str | None = None
-    extras: dict = field(default_factory=dict)
 
 
 def success(skill: str, m: Measurement) -> bool:
     t, b = m.target, m.second
     if skill == "pick":
         return t.pos[2] - t.rest_z >= 0.10
-    if skill == "place":
-        return t.on_table and t.tilt < 15 and not t.touched_by_gripper
+    if skill == "place":  # a sphere is upright whichever way it lies
+        upright = t.tilt < 15 or t.rolls
+        return t.on_table and upright and not t.touched_by_gripper
     if skill == "move_near":
         moved = np.linalg.norm((t.pos - t.start)[:2]) > 0.05
         near = np.linalg.norm((t.pos - b.pos)[:2]) < 0.10

@@ -20,7 +20,7 @@ from gymnasium import spaces
 
 from .. import primitives
 from . import grasp, ik, objects as objs, scene, tasks
-from .skills import DOOR_SKILLS, SKILLS
+from .skills import SKILLS
 
 # Per-skill step limits (truncation) at 10 Hz: at least 1.6x the expert's longest successful demo in the
 # 416-episode measurement of README (pick 46, place 11, move_near 87, doors 56/53, pushes 63/72, knock 36).

@@ -8,7 +8,7 @@ is at most 6.6 cm across where it is gripped (IK tracking error and yaw error ea
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 

@@ -216,9 +216,7 @@ class WaypointDataset(torch.utils.data.Dataset):
                     "instruction": str(g.attrs["instruction"]),
                     "primitive": _read(self.path, g, "primitive", name).astype(np.int64),
                     "plan_text": [p.text for p in plan],
-                    "waypoints": (_read(self.path, g, f"waypoints/{waypoints}", name).astype(np.int64)
-                                  if f"waypoints/{waypoints}" in g else wp.label(
-                                      waypoints, _read(self.path, g, "primitive", name), _read(self.path, g, "obs/state", name))),
+                    "waypoints": _read(self.path, g, f"waypoints/{waypoints}", name).astype(np.int64),
                 }
                 self.index.extend((name, t) for t in range(T))
         self._file: h5py.File | None = None

@@ -169,8 +169,7 @@ class Expert:
 
     def _door_yaw(self, angle: float) -> float:
         """Fingers close along the door's normal: the inner finger sits between post and panel."""
-        candidates = angle + np.pi / 2 + np.array([-np.pi, 0.0, np.pi])
-        return float(candidates[np.argmin(np.abs(candidates - self._yaw()))])
+        return grasp.nearest_yaw(angle + np.pi / 2, self._yaw())
 
     # --------------------------------------------------------------------------------- primitives
     def _controller(self, prim: prims.Primitive):
@@ -237,11 +236,9 @@ class Expert:
         goal = [spot[0] - offset[0], spot[1] - offset[1], grip[2]]
         # turn the hand so its 20 cm long side is across the line to B: lowering A must not hit B's top
         u = pos_b[:2] - spot
-        yaw = float(np.arctan2(u[1], u[0]))
-        candidates = yaw + np.array([-2, -1, 0, 1, 2]) * np.pi
+        yaw = grasp.nearest_yaw(float(np.arctan2(u[1], u[0])), self._yaw())
         if spec_a.shape == "box" or spec_a.handle:  # a held box keeps its grasp yaw (turning would swing it)
-            candidates = np.array([self._yaw()])
-        yaw = float(candidates[np.argmin(np.abs(candidates - self._yaw()))])
+            yaw = self._yaw()
         yield from self._move_to(goal, yaw, CLOSED, tol=0.008)
 
     def _move_down(self, name: str):

@@ -16,16 +16,17 @@ def grasp_height(spec: ObjectSpec) -> float:
     return float(max(PAD_CLEARANCE, 0.5 * h, h - PALM_ABOVE_PADS + 0.015))
 
 
+def nearest_yaw(yaw: float, current_yaw: float) -> float:
+    """The two-finger gripper is symmetric under a half turn: of yaw + k*pi, the one the wrist reaches
+    with the least turning from `current_yaw`."""
+    return float(current_yaw + (yaw - current_yaw + np.pi / 2) % np.pi - np.pi / 2)
+
+
 def grasp_yaw(spec: ObjectSpec, object_yaw: float, current_yaw: float) -> float:
-    """Gripper yaw for a grasp: fingers across a box's faces (or away from a mug's handle), choosing
-    among the symmetric solutions the one closest to the current yaw so the wrist turns least."""
+    """Gripper yaw for a grasp: fingers across a box's faces (or away from a mug's handle)."""
     if spec.shape == "box":
         # the fingers close along the gripper's y axis; span the box's shorter side
-        base = object_yaw + (0.0 if spec.half_size[1] <= spec.half_size[0] else np.pi / 2)
-        candidates = base + np.arange(-2, 3) * np.pi
-    elif spec.handle:  # handle on the mug's local +y: close the fingers along local x, clear of it
-        base = object_yaw + np.pi / 2
-        candidates = base + np.arange(-2, 3) * np.pi
-    else:
-        return float(current_yaw)
-    return float(candidates[np.argmin(np.abs(candidates - current_yaw))])
+        return nearest_yaw(object_yaw + (0.0 if spec.half_size[1] <= spec.half_size[0] else np.pi / 2), current_yaw)
+    if spec.handle:  # handle on the mug's local +y: close the fingers along local x, clear of it
+        return nearest_yaw(object_yaw + np.pi / 2, current_yaw)
+    return float(current_yaw)

@@ -19,7 +19,7 @@ import json
 import os
 import tempfile
 from contextlib import contextmanager
-from dataclasses import asdict
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Iterator
 
@@ -30,9 +30,26 @@ import torch.utils.data
 
 from . import primitives as prims
 from . import waypoints as wp
-from .expert import Demo
 
 FORMAT_VERSION = 1
+
+
+@dataclass
+class Demo:
+    """One demonstration: T actions, T+1 observations (the last is after the last action)."""
+    rgb: np.ndarray              # (T+1, H, W, 3) uint8
+    state: np.ndarray            # (T+1, 7) float32
+    actions: np.ndarray          # (T, 7) float32, the clean expert actions
+    primitive: np.ndarray        # (T,) int: index into `plan` of the primitive producing each action
+    plan: list[prims.Primitive]
+    qpos: np.ndarray             # (T+1, nq) float64 simulator positions: replays, the MeshCat viewer
+    light: np.ndarray            # (T+1, 4) float32 key light: diffuse intensity, direction (x, y, z)
+    success: bool
+    info: dict = field(default_factory=dict)
+
+    @property
+    def length(self) -> int:
+        return len(self.actions)
 
 
 class DatasetError(RuntimeError):

@@ -13,11 +13,12 @@ shows the policy how to recover from small deviations.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
 from . import primitives as prims
+from .data import Demo
 from .sim import grasp, ik, objects as objs, scene
 from .sim.env import MiniWaveEnv
 
@@ -36,23 +37,6 @@ class ExpertConfig:
     clearance: float = 0.035     # metres above the tallest object when moving across the table
     push_distance: float = 0.14  # push front / aside (success needs 10 cm)
     max_motion_steps: int = 60   # a single motion that takes longer than this gives up
-
-
-@dataclass
-class Demo:
-    """One demonstration: T actions, T+1 observations (the last is after the last action)."""
-    rgb: np.ndarray              # (T+1, H, W, 3) uint8
-    state: np.ndarray            # (T+1, 7) float32
-    actions: np.ndarray          # (T, 7) float32, the clean expert actions
-    primitive: np.ndarray        # (T,) int: index into `plan` of the primitive producing each action
-    plan: list[prims.Primitive]
-    qpos: np.ndarray             # (T+1, nq) float64 simulator positions: replays, the MeshCat viewer
-    success: bool
-    info: dict = field(default_factory=dict)
-
-    @property
-    def length(self) -> int:
-        return len(self.actions)
 
 
 class Expert:
@@ -331,6 +315,7 @@ def record_demo(env: MiniWaveEnv, seed: int, options: dict, cfg: ExpertConfig = 
     expert.reset()
     rgb, state, actions, labels = [obs["rgb"]], [obs["state"]], [], []
     qpos = [env.unwrapped.data.qpos.copy()]
+    light = [env.unwrapped.light()]
     terminated = truncated = False
     while not (terminated or truncated):
         action, index = expert.act()
@@ -340,5 +325,6 @@ def record_demo(env: MiniWaveEnv, seed: int, options: dict, cfg: ExpertConfig = 
         rgb.append(obs["rgb"])
         state.append(obs["state"])
         qpos.append(env.unwrapped.data.qpos.copy())
+        light.append(env.unwrapped.light())
     return Demo(np.stack(rgb), np.stack(state), np.stack(actions), np.array(labels, np.int16), expert.plan,
-                np.stack(qpos), bool(info["success"]), info)
+                np.stack(qpos), np.stack(light), bool(info["success"]), info)

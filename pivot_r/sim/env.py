@@ -216,6 +216,11 @@ class MiniWaveEnv(gymnasium.Env):
         opening = self.data.qpos[self._finger_q].sum() / (2 * FINGER_OPEN)
         return np.concatenate([pos, ik.site_pose_rpy(rot), [opening]]).astype(np.float32)
 
+    def light(self) -> np.ndarray:
+        """The key light now: (diffuse intensity, direction x, y, z), stored with demos so replays show it."""
+        k = self._key_light
+        return np.concatenate([[self.model.light_diffuse[k][0]], self.model.light_dir[k]]).astype(np.float32)
+
     def door_angle(self) -> float:
         return float(self.data.qpos[self._door_q])
 

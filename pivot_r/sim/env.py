@@ -32,6 +32,9 @@ WORKSPACE_LOW = np.array([0.15, -0.38, 0.005])  # x from 0.15: the retracted hom
 WORKSPACE_HIGH = np.array([0.80, 0.38, 0.55])
 HOME_POS = np.array([0.22, 0.0, 0.30])  # retracted: the arm starts (mostly) out of the policy view
 FINGER_OPEN = 0.04
+# `changing_light`: the key light's intensity swings by +-60 % (period ~6 s) while its azimuth turns
+# 0.5 rad/s, so the image's mean brightness changes by more than a quarter within a typical episode.
+LIGHT_SWING, LIGHT_RATE, LIGHT_TURN_RATE = 0.6, 1.0, 0.5
 
 
 @dataclass(frozen=True)
@@ -171,9 +174,9 @@ class MiniWaveEnv(gymnasium.Env):
 
     def _set_light(self, t: float) -> None:
         intensity, az, el = self.task.light
-        if self.task.changing_light:  # slow drift of brightness and direction within one episode
-            intensity = intensity * (1.0 + 0.45 * np.sin(0.6 * t))
-            az = az + 0.5 * t
+        if self.task.changing_light:  # brightness and direction drift within one episode (t in seconds)
+            intensity = intensity * (1.0 + LIGHT_SWING * np.sin(LIGHT_RATE * t))
+            az = az + LIGHT_TURN_RATE * t
         m = self.model
         m.light_diffuse[self._key_light] = intensity
         m.light_dir[self._key_light] = (np.cos(az) * np.cos(el) * 0.5, np.sin(az) * np.cos(el) * 0.5, -np.sin(el))
@@ -223,6 +226,9 @@ class MiniWaveEnv(gymnasium.Env):
 
     def door_angle(self) -> float:
         return float(self.data.qpos[self._door_q])
+
+    def object_body_id(self, name: str) -> int:
+        return self._obj_body[name]
 
     def object_pose(self, name: str) -> tuple[np.ndarray, np.ndarray]:
         b = self._obj_body[name]
@@ -278,6 +284,10 @@ class MiniWaveEnv(gymnasium.Env):
         if self.cfg.wrist_camera:
             obs["rgb_wrist"] = self.render_camera("wrist")
         return obs
+
+    @staticmethod
+    def policy_scene_option() -> mujoco.MjvOption:
+        return _policy_option()
 
     def render_camera(self, camera: str = "policy") -> np.ndarray:
         """Training cameras draw the low-poly collision meshes (cheap); see `picture` for nicer images."""

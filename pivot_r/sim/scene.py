@@ -18,6 +18,8 @@ import re
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
 from . import objects as objs
 
 TABLE_TOP = 0.0
@@ -35,6 +37,13 @@ TABLES: tuple[tuple[str, tuple, tuple, str], ...] = (
 )
 N_TRAIN_TABLES = 3
 
+# Lighting. The key light carries most of the light, so changing it changes the image (its intensity is
+# the task's, see Task.light); headlight and fill only keep shadowed faces from going black. Their sum at the
+# brightest key light stays below 1, so no colour channel clips and an orange bottle stays orange.
+HEADLIGHT_AMBIENT = 0.20
+HEADLIGHT_DIFFUSE = 0.20
+FILL_DIFFUSE = 0.10
+
 # Cabinet: its front face (the closed door) is the plane x = CAB_FRONT_X; the hinge is the door's
 # right edge seen from the camera, so the opening door swings toward the robot on the right side.
 CAB_FRONT_X = 0.74
@@ -46,11 +55,36 @@ HANDLE_OFFSET = (-0.09, DOOR_WIDTH - 0.03)  # handle post in the door frame: (ou
 HANDLE_TOP = 0.22
 
 
+# The policy camera stands at the robot's front left, above the table's left edge, and looks down at the
+# workspace at about 55 degrees. Chosen by measurement (`python -m pivot_r.sim.observability`): a camera
+# looking straight down, or from behind the robot, sees the hand instead of the object it grasps; a camera
+# across the table (in front of the robot) sees the cabinet's back instead of its door. From here the fingers
+# of a top-down grasp stand beside the object, not in front of it, and the door's face is in view.
+POLICY_CAMERA_POS = (0.72, 0.62, 1.10)
+POLICY_CAMERA_LOOKAT = (0.45, -0.02, 0.03)
+PATCH_METRES = 0.09  # table width one 32-px patch of a 224-px image covers at the look-at point
+
+
 @dataclass(frozen=True)
 class SceneConfig:
     timestep: float = 0.002      # physics step (s); 2 ms keeps finger contacts stable
     image_size: int = 224        # policy camera resolution (square); sizes the offscreen buffer
-    policy_fovy: float = 28.0    # degrees; frames the reachable table, ~9.3 cm per 32-px patch
+
+
+def look_at_xyaxes(pos, lookat) -> tuple[float, ...]:
+    """MJCF `xyaxes` of a camera at `pos` looking at `lookat`, image up as close to world up as possible."""
+    pos, lookat = np.asarray(pos, float), np.asarray(lookat, float)
+    back = (pos - lookat) / np.linalg.norm(pos - lookat)  # a MuJoCo camera looks along its -z
+    right = np.cross([0.0, 0.0, 1.0], back)
+    right /= np.linalg.norm(right)
+    up = np.cross(back, right)
+    return tuple(float(v) for v in np.concatenate([right, up]))
+
+
+def policy_fovy() -> float:
+    """Vertical field of view (degrees) that makes 7 patches span 7 * PATCH_METRES at the look-at distance."""
+    dist = float(np.linalg.norm(np.subtract(POLICY_CAMERA_POS, POLICY_CAMERA_LOOKAT)))
+    return float(np.degrees(2 * np.arctan(7 * PATCH_METRES / 2 / dist)))
 
 
 def franka_assets_dir() -> Path:
@@ -154,7 +188,7 @@ def build_mjcf(cfg: SceneConfig = SceneConfig()) -> str:
   <compiler angle="radian" meshdir="{meshdir}" autolimits="true"/>
   <option timestep="{cfg.timestep}" integrator="implicitfast" cone="elliptic" impratio="5"/>
   <visual><global offwidth="{max(640, cfg.image_size)}" offheight="{max(480, cfg.image_size)}"/><quality shadowsize="0" numslices="12" numstacks="6"/>
-    <headlight ambient="0.35 0.35 0.35" diffuse="0.4 0.4 0.4"/></visual>
+    <headlight ambient="{HEADLIGHT_AMBIENT} {HEADLIGHT_AMBIENT} {HEADLIGHT_AMBIENT}" diffuse="{HEADLIGHT_DIFFUSE} {HEADLIGHT_DIFFUSE} {HEADLIGHT_DIFFUSE}" specular="0 0 0"/></visual>
   <statistic center="0.45 0 0.2" extent="1.0"/>
   {assets}
   <default>
@@ -168,12 +202,12 @@ def build_mjcf(cfg: SceneConfig = SceneConfig()) -> str:
     {table_assets}
   </asset>
   <worldbody>
-    <light name="key" pos="0.4 0.4 1.6" dir="0 -0.25 -1" directional="true" diffuse="0.55 0.55 0.55" specular="0.1 0.1 0.1" castshadow="false"/>
-    <light name="fill" pos="0.6 -0.6 1.2" dir="-0.2 0.5 -1" directional="true" diffuse="0.25 0.25 0.25" specular="0 0 0" castshadow="false"/>
+    <light name="key" pos="0.4 0.4 1.6" dir="0 -0.25 -1" directional="true" diffuse="0.5 0.5 0.5" specular="0.05 0.05 0.05" castshadow="false"/>
+    <light name="fill" pos="0.6 -0.6 1.2" dir="-0.2 0.5 -1" directional="true" diffuse="{FILL_DIFFUSE} {FILL_DIFFUSE} {FILL_DIFFUSE}" specular="0 0 0" castshadow="false"/>
     <geom name="floor" type="plane" size="6 6 0.1" pos="0 0 {FLOOR_Z}" material="floor" group="2"/>
     <geom name="table" type="box" size="0.62 0.5 0.025" pos="0.42 0 -0.025" material="table0" group="2"/>
     <geom name="table_leg" type="box" size="0.5 0.4 {(-FLOOR_Z - 0.05) / 2}" pos="0.42 0 {(FLOOR_Z - 0.05) / 2}" rgba="0.3 0.3 0.32 1" group="2"/>
-    <camera name="policy" pos="0.35 0 1.3" xyaxes="0 -1 0 0.987 0 0.159" fovy="{cfg.policy_fovy}"/>
+    <camera name="policy" pos="{' '.join(map(str, POLICY_CAMERA_POS))}" xyaxes="{' '.join(f'{v:.5f}' for v in look_at_xyaxes(POLICY_CAMERA_POS, POLICY_CAMERA_LOOKAT))}" fovy="{policy_fovy():.3f}"/>
     <camera name="overview" pos="1.45 -0.95 0.85" xyaxes="0.55 0.835 0 -0.33 0.22 0.92" fovy="45"/>
     {chain}
     {_cabinet()}

@@ -220,7 +220,7 @@ def sample_task(rng: np.random.Generator, level: int, skill: str, variation: str
             if object_names is not None and level <= 2:
                 raise
             continue
-        light = (float(rng.uniform(0.45, 0.65)), float(rng.uniform(-np.pi, np.pi)), float(rng.uniform(1.0, 1.35)))
+        light = (float(rng.uniform(0.3, 0.45)), float(rng.uniform(-np.pi, np.pi)), float(rng.uniform(1.0, 1.35)))
         door_angle = float(rng.uniform(0.0, 0.05)) if skill != "close_door" else float(rng.uniform(1.45, 1.62))
         return Task(level, skill, tgt, second, direction, tuple(placements), text, int(rng.choice(var.tables)),
                     light, var.changing_light, door_angle, var.name, split)

@@ -6,8 +6,11 @@ The expert uses privileged simulator state (object poses, door angle), which is 
 demonstrator; it labels every step with the index of the primitive that produced the action, and the
 moment a generator returns is a primitive-action-completion (PAC) frame.
 
-Motions: each step moves the env's target pose a fraction `gain` of the way to the goal, capped at the
-env's maximum step, so motions start at full speed and decelerate smoothly. Optional Gaussian noise
+Motions: the env's target pose closes the distance to the goal at a rate `approach_rate` (the fraction left
+after one second), capped at the env's top speed, so motions start at full speed and decelerate smoothly.
+Every gain, speed, tolerance and time-out is in seconds and metres, turned into per-step values with the
+env's `dt`, so a demo at 30 Hz takes the same time as at 10 Hz. A primitive ends when its completion check
+(`pivot_r.sim.progress`, the same check the env reports progress with) holds, or when its motion is done. Optional Gaussian noise
 is added to the executed action (the recorded label stays the clean expert action, DART-style), which
 shows the policy how to recover from small deviations.
 """
@@ -19,7 +22,7 @@ import numpy as np
 
 from . import primitives as prims
 from .data import Demo
-from .sim import grasp, ik, objects as objs, scene
+from .sim import grasp, ik, objects as objs, progress, scene
 from .sim.env import MiniWaveEnv
 
 OPEN, CLOSED = -1.0, 1.0
@@ -27,8 +30,8 @@ OPEN, CLOSED = -1.0, 1.0
 
 @dataclass(frozen=True)
 class ExpertConfig:
-    gain: float = 0.6            # fraction of the remaining distance moved per step
-    min_step: float = 0.004      # metres: the last approach does not crawl
+    remaining_after_1s: float = 1e-4  # fraction of a distance left after 1 s (0.4 per step at 10 Hz)
+    min_speed: float = 0.04      # m/s: the last approach does not crawl
     pos_tol: float = 0.006       # metres between goal and measured grip site
     rot_tol: float = 0.06        # radians
     noise: float = 0.0           # std of Gaussian noise on executed actions (0 = clean demos)
@@ -36,7 +39,12 @@ class ExpertConfig:
     lift: float = 0.14           # pick: lift the object this far (success needs 10 cm)
     clearance: float = 0.035     # metres above the tallest object when moving across the table
     push_distance: float = 0.14  # push front / aside (success needs 10 cm)
-    max_motion_steps: int = 60   # a single motion that takes longer than this gives up
+    max_motion_s: float = 6.0    # a single motion that takes longer than this gives up
+    slow_speed: float = 0.15     # m/s for lowering, pushing and swinging the door
+
+    def __post_init__(self):
+        if not (np.isfinite(self.noise) and self.noise >= 0):
+            raise ValueError(f"ExpertConfig.noise must be finite and >= 0, not {self.noise!r}")
 
 
 class Expert:
@@ -47,7 +55,7 @@ class Expert:
     # ------------------------------------------------------------------------------------- interface
     def reset(self) -> None:
         task = self.env.task
-        self.plan = prims.plan(task.skill, task.target, task.second, task.direction)
+        self.plan = list(self.env.plan)
         self.index = 0
         self._gen = self._controller(self.plan[0])
         self.done = False
@@ -56,6 +64,8 @@ class Expert:
         """(clean action, primitive index) for the current step. After the plan, the expert holds still."""
         while not self.done:
             try:
+                if progress.completed(self.env, self.plan, self.index):
+                    raise StopIteration
                 return next(self._gen), self.index
             except StopIteration:
                 self.index += 1
@@ -73,14 +83,22 @@ class Expert:
         return np.clip(a, -1.0, 1.0)
 
     # ------------------------------------------------------------------------------ motion helpers
-    def _action_towards(self, pos: np.ndarray, rot: np.ndarray, gripper: float, max_step: float | None = None):
+    def _steps(self, seconds: float) -> int:
+        return max(1, int(round(seconds / self.env.dt)))
+
+    @property
+    def _gain(self) -> float:
+        """Fraction of the remaining distance to move this step."""
+        return 1.0 - self.cfg.remaining_after_1s ** self.env.dt
+
+    def _action_towards(self, pos: np.ndarray, rot: np.ndarray, gripper: float, max_speed: float | None = None):
         env, cfg = self.env, self.cfg
         err = pos - env.target_pos
         dist = np.linalg.norm(err)
-        cap = env.cfg.max_pos_step if max_step is None else min(max_step, env.cfg.max_pos_step)
-        step = min(dist, max(cfg.gain * dist, cfg.min_step), cap)
+        cap = env.cfg.max_pos_step if max_speed is None else min(max_speed * env.dt, env.cfg.max_pos_step)
+        step = min(dist, max(self._gain * dist, cfg.min_speed * env.dt), cap)
         move = err / dist * step if dist > 1e-9 else np.zeros(3)
-        turn = cfg.gain * ik.rotation_error(env.target_rot, rot)
+        turn = self._gain * ik.rotation_error(env.target_rot, rot)
         a = np.zeros(7)
         a[:3] = move / env.cfg.max_pos_step
         a[3:6] = np.clip(turn / env.cfg.max_rot_step, -1, 1)
@@ -97,12 +115,13 @@ class Expert:
 
     def _move_to(self, pos, yaw: float, gripper: float, tol: float | None = None):
         pos, rot = np.asarray(pos, float), ik.rot_xyz(0, 0, yaw) @ ik.R_DOWN
-        trail = []
-        for _ in range(self.cfg.max_motion_steps):
+        trail, window = [], self._steps(0.4)
+        for _ in range(self._steps(self.cfg.max_motion_s)):
             grip = self.env._grip_pose()[0]
             trail.append(grip)
             # stalled close to the goal (a contact holds the hand): good enough, move on
-            stalled = len(trail) > 4 and np.linalg.norm(trail[-5] - grip) < 0.001 and np.linalg.norm(grip - pos) < 0.02
+            stalled = (len(trail) > window and np.linalg.norm(trail[-window - 1] - grip) < 0.001
+                       and np.linalg.norm(grip - pos) < 0.02)
             if self._reached(pos, rot, tol) or stalled:
                 return
             yield self._action_towards(pos, rot, gripper)
@@ -121,12 +140,13 @@ class Expert:
     def _yaw(self) -> float:
         return float(ik.site_pose_rpy(self.env.target_rot)[2])
 
-    def _gripper_settles(self, command: float, min_steps: int = 3, max_steps: int = 12):
+    def _gripper_settles(self, command: float, min_s: float = 0.3, max_s: float = 1.2):
+        """Hold still with the gripper commanded until the fingers stop moving (< 5 mm/s)."""
         env = self.env
         last = None
-        for k in range(max_steps):
+        for k in range(self._steps(max_s)):
             fingers = env.data.qpos[env._finger_q].sum()
-            if k >= min_steps and last is not None and abs(fingers - last) < 5e-4:
+            if k >= self._steps(min_s) and last is not None and abs(fingers - last) < 5e-3 * env.dt:
                 return
             last = fingers
             yield self._hold(command)
@@ -137,9 +157,7 @@ class Expert:
         return objs.get(name), pos, float(np.arctan2(rot[1, 0], rot[0, 0]))
 
     def _tallest(self, exclude: tuple[str, ...] = ()) -> float:
-        tops = [self.env.object_pose(n)[0][2] + objs.get(n).height / 2
-                for n in self.env.task.object_names if n not in exclude]
-        return max(tops, default=0.0)
+        return self.env.tallest_top(exclude)
 
     def _push_dir(self, prim: prims.Primitive) -> np.ndarray:
         return {"front": np.array([1.0, 0, 0]), "back": np.array([-1.0, 0, 0]),
@@ -167,7 +185,7 @@ class Expert:
                 return self._carry_near(task.target, task.second)
             return self._close_to_grasp(prim.target)
         if prim.name == "grasp":
-            return self._gripper_settles(CLOSED, min_steps=4)
+            return self._gripper_settles(CLOSED, min_s=0.4)
         if prim.name == "move up":
             return self._move_up(prim.target)
         if prim.name == "move down":
@@ -231,32 +249,28 @@ class Expert:
         bottom = pos[2] - spec.height / 2
         goal = np.array([grip[0], grip[1], grip[2] - (bottom - scene.TABLE_TOP) + 0.004])
         rot = ik.rot_xyz(0, 0, self._yaw()) @ ik.R_DOWN
-        heights = []
-        for _ in range(self.cfg.max_motion_steps):
+        heights, window = [], self._steps(0.3)
+        for _ in range(self._steps(self.cfg.max_motion_s)):
             now = self.env.object_pose(name)[0]
             heights.append(now[2])
             resting = now[2] - spec.height / 2 < scene.TABLE_TOP + 0.006
-            blocked = len(heights) > 3 and heights[-4] - heights[-1] < 0.002  # standing on something
+            blocked = len(heights) > window and heights[-window - 1] - heights[-1] < 0.002  # standing on something
             if self._reached(goal, rot, tol=0.008) or resting or blocked:
                 return
-            yield self._action_towards(goal, rot, CLOSED, max_step=0.015)
+            yield self._action_towards(goal, rot, CLOSED, max_speed=self.cfg.slow_speed)
 
     def _release(self):
-        yield from self._gripper_settles(OPEN, min_steps=3)
+        yield from self._gripper_settles(OPEN)
         grip = self.env._grip_pose()[0]
         yield from self._move_to(grip + [0, 0, 0.05], self._yaw(), OPEN, tol=0.015)
 
     def _close_to_push(self, prim: prims.Primitive):
         spec, pos, _ = self._obj(prim.target)
-        d = self._push_dir(next(p for p in self.plan if p.name == "push"))  # start behind, w.r.t. the push
-        knock = self.env.task.skill == "knock_over"
-        bottom = pos[2] - spec.height / 2
-        # knock: push near the top so it tips rather than slides; push: low, below the centre of mass
-        z = bottom + (0.85 * spec.height if knock else max(grasp.PAD_CLEARANCE + 0.006, min(0.03, 0.5 * spec.height)))
-        start = pos[:2] - d[:2] * (spec.footprint_radius + 0.045)  # clear of a rotated box's corners
-        yaw = float(np.arctan2(d[1], d[0]))  # the closed fingers' wide side faces the push
-        travel = max(self._tallest(), z) + self.cfg.clearance
-        yield from self._approach([start[0], start[1], z], yaw, CLOSED, travel)
+        push = next(p for p in self.plan if p.name == "push")  # start behind, w.r.t. the push
+        goal = progress.push_start(self.env, prim.target, push.direction, self.env.task.skill == "knock_over")
+        yaw = float(np.arctan2(*self._push_dir(push)[1::-1]))  # the closed fingers' wide side faces the push
+        travel = max(self._tallest(), goal[2]) + self.cfg.clearance
+        yield from self._approach(goal, yaw, CLOSED, travel)
 
     def _push(self, prim: prims.Primitive):
         spec, pos0, _ = self._obj(prim.target)
@@ -266,7 +280,7 @@ class Expert:
         knock = self.env.task.skill == "knock_over"
         goal_dist = 0.15 if knock else self.cfg.push_distance
         rot = ik.rot_xyz(0, 0, self._yaw()) @ ik.R_DOWN
-        for _ in range(self.cfg.max_motion_steps):
+        for _ in range(self._steps(self.cfg.max_motion_s)):
             _, pos, _ = self._obj(prim.target)
             moved = float((pos - pos0)[:2] @ d)
             if (not knock and moved >= goal_dist) or (knock and self.env.measure().target.tilt > 65):
@@ -279,7 +293,7 @@ class Expert:
             target_xy = grip0[:2] + d * (ahead + 0.03) + lateral * float((pos[:2] - grip0[:2]) @ lateral)
             # a knock rises as it goes, following the top of the tipping object instead of sliding under it
             goal = np.array([target_xy[0], target_xy[1], grip0[2] + (0.3 * max(ahead, 0.0) if knock else 0.0)])
-            yield self._action_towards(goal, rot, CLOSED, max_step=0.015)
+            yield self._action_towards(goal, rot, CLOSED, max_speed=self.cfg.slow_speed)
 
     def _close_to_handle(self):
         angle = self.env.door_angle()
@@ -294,12 +308,12 @@ class Expert:
         sign = 1.0 if open_it else -1.0
         radius = np.hypot(*scene.HANDLE_OFFSET)
         commanded = self.env.door_angle()
-        for _ in range(self.cfg.max_motion_steps * 2):
+        for _ in range(self._steps(2 * self.cfg.max_motion_s)):
             angle = self.env.door_angle()
             if (open_it and angle > np.radians(88)) or (not open_it and angle < np.radians(4)):
                 return
-            # advance a commanded angle ~1.5 cm of arc per step, never far ahead of the real door
-            commanded += sign * 0.015 / radius
+            # advance a commanded angle along the arc at the slow speed, never far ahead of the real door
+            commanded += sign * self.cfg.slow_speed * self.env.dt / radius
             commanded = float(np.clip(commanded, angle - 0.25, angle + 0.25))
             if sign * (commanded - goal_angle) > 0:
                 commanded = float(goal_angle)

@@ -64,28 +64,10 @@ class Primitive:
 
 
 def plan(skill: str, target: str, second: str | None = None, direction: str | None = None) -> list[Primitive]:
-    """The fixed primitive plan of a skill (what the expert executes and labels)."""
-    P = Primitive
-    plans = {
-        "pick": lambda: [P("close to", target), P("grasp", target), P("move up", target)],
-        "place": lambda: [P("move down", target), P("release", target)],
-        "move_near": lambda: [P("close to", target), P("grasp", target), P("move up", target),
-                              P("close to", second), P("move down", target), P("release", target)],
-        "open_door": lambda: [P("close to", "door handle"), P("grasp", "door handle"), P("open", "door"),
-                              P("release", "door handle")],
-        "close_door": lambda: [P("close to", "door handle"), P("grasp", "door handle"), P("close", "door"),
-                               P("release", "door handle")],
-        "push_front": lambda: [P("close to", target), P("push", target, "front")],
-        "push_aside": lambda: [P("close to", target), P("push", target, direction)],
-        "knock_over": lambda: [P("close to", target), P("push", target, "front")],
-    }
-    if skill not in plans:
-        raise ValueError(f"unknown skill {skill!r}; skills are: {', '.join(plans)}")
-    if skill == "push_aside" and direction not in ("left", "right"):
-        raise ValueError(f"push_aside needs direction 'left' or 'right', not {direction!r}")
-    if skill == "move_near" and not second:
-        raise ValueError("move_near needs a second object (B) to move the target near")
-    return plans[skill]()
+    """The fixed primitive plan of a skill; the plans live in the skill registry (`pivot_r.sim.skills`)."""
+    from .sim import skills  # the registry builds its plans from Primitive, so it is imported late
+
+    return skills.plan(skill, target, second, direction)
 
 
 def normalize(verb: str) -> str | None:

@@ -65,3 +65,85 @@ def test_noise_injection_is_seeded_and_recovered_from(fast_env):
     assert noisy.success, "the expert recovers from noise in its own actions"
     assert clean.state.shape != noisy.state.shape or not np.array_equal(clean.state, noisy.state)
     assert np.array_equal(noisy.state, again.state), "noise is seeded"
+
+
+# ------------------------------------------------------------------------------------------------------------
+# Each success threshold pushed to its edge, on a measurement taken from a real scene: moving a threshold
+# (dropping place's upright check, knocking over at 30 degrees, "near" at 30 cm) fails one of these.
+
+def _measured(env, skill, **options):
+    env.reset(seed=5, options={"skill": skill, "level": 2, **options})
+    return env.measure()
+
+
+def _tilted(degrees: float) -> np.ndarray:
+    a = np.radians(degrees)
+    return np.array([np.sin(a), 0.0, np.cos(a)])
+
+
+def test_pick_threshold(fast_env):
+    from pivot_r.sim import skills
+    m = _measured(fast_env, "pick")
+    m.target.pos = m.target.start + [0, 0, 0.095]
+    assert not skills.success("pick", m)
+    m.target.pos = m.target.start + [0, 0, 0.105]
+    assert skills.success("pick", m)
+
+
+def test_place_needs_upright_on_table_and_released(fast_env):
+    from pivot_r.sim import skills
+    m = _measured(fast_env, "place", target="milk carton")
+    m.target.pos = np.array([0.5, 0.0, m.target.rest_z])
+    m.target.touched_by_gripper = False
+    m.target.up = _tilted(10)
+    assert skills.success("place", m)
+    m.target.up = _tilted(40)
+    assert not skills.success("place", m), "lying on its side is not placed"
+    m.target.up = _tilted(10)
+    m.target.touched_by_gripper = True
+    assert not skills.success("place", m), "still in the hand is not placed"
+    m.target.touched_by_gripper = False
+    m.target.pos = m.target.pos + [0, 0, 0.05]
+    assert not skills.success("place", m), "in the air is not placed"
+
+
+def test_move_near_distance_threshold(fast_env):
+    from pivot_r.sim import skills
+    m = _measured(fast_env, "move_near")
+    m.target.touched_by_gripper = False
+    for gap, ok in ((0.09, True), (0.12, False), (0.3, False)):
+        m.target.pos = m.second.pos + np.array([gap, 0.0, 0.0])
+        m.target.pos[2] = m.target.rest_z
+        assert skills.success("move_near", m) is ok, gap
+    m.target.pos = m.target.start.copy()
+    m.second.pos = m.target.start + [0.05, 0, 0]
+    assert not skills.success("move_near", m), "A must have moved"
+
+
+def test_knock_over_threshold(fast_env):
+    from pivot_r.sim import skills
+    m = _measured(fast_env, "knock_over")
+    m.target.pos = m.target.start - [0, 0, 0.03]
+    for tilt, ok in ((30, False), (55, False), (75, True)):
+        m.target.up = _tilted(tilt)
+        assert skills.success("knock_over", m) is ok, tilt
+
+
+@pytest.mark.parametrize("skill, angle, ok", [("open_door", 79, False), ("open_door", 81, True),
+                                               ("close_door", 11, False), ("close_door", 9, True)])
+def test_door_thresholds(fast_env, skill, angle, ok):
+    from pivot_r.sim import skills
+    m = _measured(fast_env, skill)
+    m.door_angle_deg = angle
+    assert skills.success(skill, m) is ok
+
+
+@pytest.mark.parametrize("skill", ["push_front", "push_aside"])
+def test_push_threshold(fast_env, skill):
+    from pivot_r.sim import skills
+    m = _measured(fast_env, skill)
+    d = {"push_front": [1, 0, 0], "left": [0, 1, 0], "right": [0, -1, 0]}[m.direction or "push_front"]
+    m.target.pos = m.target.start + 0.09 * np.array(d)
+    assert not skills.success(skill, m)
+    m.target.pos = m.target.start + 0.11 * np.array(d)
+    assert skills.success(skill, m)

@@ -1,7 +1,7 @@
 """`MiniWaveEnv`: the gymnasium environment (registered as `pivot_r/MiniWave-v0`).
 
 Action: (dx, dy, dz, droll, dpitch, dyaw, gripper) in [-1, 1]^7. The first six move a target pose of
-the `grip` site by at most `max_pos_step` metres / `max_rot_step` radians per step (world frame); the
+the `grip` site by at most `max_speed * dt` metres / `max_turn_rate * dt` radians per step (world frame); the
 last is an absolute gripper command, -1 open ... +1 closed. Damped-least-squares IK turns the target
 pose into joint targets for the Panda's position servos. The target is clamped to stay within a few
 centimetres of the measured pose, so pushing against the table cannot wind it up.
@@ -18,16 +18,10 @@ import mujoco
 import numpy as np
 from gymnasium import spaces
 
-from .. import primitives
-from . import grasp, ik, objects as objs, scene, tasks
+from . import grasp, ik, objects as objs, progress, scene, tasks
+from . import skills as skill_registry
 from .skills import SKILLS
 
-# Per-skill step limits (truncation) at 10 Hz: at least 1.6x the expert's longest successful demo in the
-# 416-episode measurement of README (pick 46, place 11, move_near 87, doors 56/53, pushes 63/72, knock 36).
-STEP_LIMITS: dict[str, int] = {
-    "pick": 75, "place": 30, "move_near": 140, "open_door": 90, "close_door": 90,
-    "push_front": 100, "push_aside": 115, "knock_over": 60,
-}
 WORKSPACE_LOW = np.array([0.15, -0.38, 0.005])  # x from 0.15: the retracted home pose lies inside
 WORKSPACE_HIGH = np.array([0.80, 0.38, 0.55])
 HOME_POS = np.array([0.22, 0.0, 0.30])  # retracted: the arm starts (mostly) out of the policy view
@@ -39,15 +33,57 @@ LIGHT_SWING, LIGHT_RATE, LIGHT_TURN_RATE = 0.6, 1.0, 0.5
 
 @dataclass(frozen=True)
 class EnvConfig:
+    """Everything is in seconds, metres and radians; per-step quantities are derived from `dt`, so an
+    episode at 30 Hz moves like one at 10 Hz and gets the same time (collect, train, evaluate at one rate)."""
     image_size: int = 224           # policy camera, square
-    control_hz: float = 10.0        # policy rate; frame_skip = 1 / (control_hz * timestep)
-    timestep: float = 0.002         # physics step (s)
-    max_pos_step: float = 0.02      # metres per step at |action| = 1
-    max_rot_step: float = 0.1       # radians per step at |action| = 1
+    control_hz: float = 10.0        # policy rate
+    timestep: float = 0.002         # nominal physics step (s); the env uses the nearest one that divides 1/control_hz
+                                    # exactly (30 Hz: 17 steps of 1.96 ms), so dt is exactly 1/control_hz
+    max_speed: float = 0.2          # m/s of the target pose at |action| = 1 (2 cm a step at 10 Hz)
+    max_turn_rate: float = 1.0      # rad/s at |action| = 1
     wrist_camera: bool = False      # add obs["rgb_wrist"]
     render_obs: bool = True         # False skips rendering (obs["rgb"] is black): for benchmarks only
-    split: str = "train"            # instruction phrasings: "train" or held-out "test"
-    step_limits: dict = field(default_factory=lambda: dict(STEP_LIMITS))
+    phrasing: str = "train"         # instruction phrasings: "train" templates or held-out "test" ones
+    time_limits: dict = field(default_factory=lambda: {s.name: s.time_limit_s for s in skill_registry.REGISTRY})
+
+    def __post_init__(self):
+        for name in ("control_hz", "timestep", "max_speed", "max_turn_rate"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and np.isfinite(v) and v > 0):
+                raise ValueError(f"EnvConfig.{name} must be a finite number > 0, not {v!r}")
+        if self.control_hz * self.timestep > 1.0:
+            raise ValueError(f"control_hz={self.control_hz} is faster than the physics ({1 / self.timestep:g} Hz "
+                             f"at timestep={self.timestep}); use a smaller timestep")
+        if self.phrasing not in ("train", "test"):
+            raise ValueError(f"phrasing must be 'train' or 'test', not {self.phrasing!r}")
+        if not (isinstance(self.image_size, int) and 16 <= self.image_size <= 1024):
+            raise ValueError(f"image_size must be an int in [16, 1024], not {self.image_size!r}")
+
+    @property
+    def dt(self) -> float:
+        return 1.0 / self.control_hz
+
+    @property
+    def frame_skip(self) -> int:
+        return max(1, int(round(1.0 / (self.control_hz * self.timestep))))
+
+    @property
+    def physics_timestep(self) -> float:
+        return self.dt / self.frame_skip
+
+    @property
+    def max_pos_step(self) -> float:
+        """Metres per control step at |action| = 1."""
+        return self.max_speed * self.dt
+
+    @property
+    def max_rot_step(self) -> float:
+        """Radians per control step at |action| = 1."""
+        return self.max_turn_rate * self.dt
+
+    def step_limit(self, skill: str) -> int:
+        """Truncation in control steps: the skill's time limit at this rate."""
+        return int(round(self.time_limits[skill] * self.control_hz))
 
 
 def _policy_option() -> mujoco.MjvOption:
@@ -71,9 +107,9 @@ class MiniWaveEnv(gymnasium.Env):
             raise ValueError(f"render_mode must be None or 'rgb_array', not {render_mode!r}")
         self.cfg, self.render_mode = cfg, render_mode
         self.model = mujoco.MjModel.from_xml_string(
-            scene.build_mjcf(scene.SceneConfig(timestep=cfg.timestep, image_size=cfg.image_size)))
+            scene.build_mjcf(scene.SceneConfig(timestep=cfg.physics_timestep, image_size=cfg.image_size)))
         self.data = mujoco.MjData(self.model)
-        self.frame_skip = max(1, int(round(1.0 / (cfg.control_hz * cfg.timestep))))
+        self.frame_skip = cfg.frame_skip
         self.dt = self.model.opt.timestep * self.frame_skip
         m = self.model
         self._arm_q = np.array([m.jnt_qposadr[m.joint(f"robot:panda0_joint{i}").id] for i in range(1, 8)])
@@ -108,12 +144,14 @@ class MiniWaveEnv(gymnasium.Env):
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         options = dict(options or {})
-        unknown = set(options) - {"level", "skill", "variation", "target", "objects", "task", "split"}
+        unknown = set(options) - {"level", "skill", "variation", "target", "objects", "task", "phrasing"}
         if unknown:
             raise ValueError(f"unknown reset option(s) {sorted(unknown)}; use level, skill, variation, target, "
-                             "objects, split or task")
+                             "objects, phrasing or task")
         if "task" in options:
             task = options["task"]
+            if not isinstance(task, tasks.Task):  # checked before anything changes: a bad task leaves the env as it was
+                raise ValueError(f"options['task'] must be a pivot_r.sim.tasks.Task, not {type(task).__name__}")
         else:
             rng = self.np_random
             skill = options.get("skill")
@@ -121,9 +159,10 @@ class MiniWaveEnv(gymnasium.Env):
             level = options.get("level")
             level = int(rng.integers(1, 5)) if level is None else level
             task = tasks.sample_task(rng, level, skill, options.get("variation", "seen"),
-                                     options.get("split", self.cfg.split), target=options.get("target"),
+                                     options.get("phrasing", self.cfg.phrasing), target=options.get("target"),
                                      object_names=options.get("objects"))
         self.task = task
+        self.plan = skill_registry.plan(task.skill, task.target, task.second, task.direction)
         self._build_scene(task)
         self.steps = 0
         return self._obs(), self._info()
@@ -185,7 +224,13 @@ class MiniWaveEnv(gymnasium.Env):
     def step(self, action):
         if self.task is None:
             raise RuntimeError("call reset() before step()")
-        a = np.clip(np.asarray(action, dtype=np.float64).reshape(7), -1.0, 1.0)
+        a = np.asarray(action, dtype=np.float64)
+        if a.shape not in ((7,), (1, 7)):
+            raise ValueError(f"an action has 7 numbers (dx, dy, dz, droll, dpitch, dyaw, gripper), got shape {a.shape}")
+        a = a.reshape(7)
+        if not np.all(np.isfinite(a)):  # refused before anything moves: a NaN target would freeze the arm for good
+            raise ValueError(f"action has non-finite values {a.tolist()}; the env state is unchanged")
+        a = np.clip(a, -1.0, 1.0)
         cfg = self.cfg
         pos = self.target_pos + a[:3] * cfg.max_pos_step
         rot = ik.rot_xyz(*(a[3:6] * cfg.max_rot_step)) @ self.target_rot
@@ -207,7 +252,7 @@ class MiniWaveEnv(gymnasium.Env):
             self._set_light(self.steps * self.dt)
         info = self._info()
         terminated = bool(info["success"])
-        truncated = self.steps >= cfg.step_limits[self.task.skill]
+        truncated = self.steps >= cfg.step_limit(self.task.skill)
         return self._obs(), float(terminated), terminated, truncated, info
 
     # ------------------------------------------------------------------------------------ measurements
@@ -237,26 +282,50 @@ class MiniWaveEnv(gymnasium.Env):
     def handle_pos(self) -> np.ndarray:
         return self.data.site_xpos[self.model.site("handle").id].copy()
 
-    def touching_gripper(self, name: str) -> bool:
-        b = self._obj_body[name]
+    def _fingers_on(self, bodies: set[int]) -> set[int]:
+        """The finger bodies in contact with any of `bodies`."""
+        m, found = self.model, set()
         for c in self.data.contact[: self.data.ncon]:
-            g1, g2 = c.geom1, c.geom2
-            if (self.model.geom_bodyid[g1] == b and g2 in self._finger_geoms) or (
-                    self.model.geom_bodyid[g2] == b and g1 in self._finger_geoms):
-                return True
-        return False
+            b1, b2 = m.geom_bodyid[c.geom1], m.geom_bodyid[c.geom2]
+            if b1 in bodies and c.geom2 in self._finger_geoms:
+                found.add(b2)
+            elif b2 in bodies and c.geom1 in self._finger_geoms:
+                found.add(b1)
+        return found
 
-    def _object_state(self, name: str | None) -> tasks.ObjectState | None:
+    def fingers_touching(self, name: str) -> int:
+        """How many of the two fingers touch object `name` (2: it is pinched between them)."""
+        return len(self._fingers_on({self._obj_body[name]}))
+
+    def touching_gripper(self, name: str) -> bool:
+        return self.fingers_touching(name) > 0
+
+    def touching_handle(self) -> bool:
+        return bool(self._fingers_on({self.model.body("door").id}))
+
+    def grip_pos(self) -> np.ndarray:
+        return self.data.site_xpos[self._grip].copy()
+
+    def object_start(self, name: str) -> np.ndarray:
+        """Where object `name` stood when the episode began (after settling)."""
+        return self._start[name].copy()
+
+    def tallest_top(self, exclude: tuple[str, ...] = ()) -> float:
+        """Height of the highest object top in the scene (0 when there is none), `exclude` left out."""
+        tops = [self.object_pose(n)[0][2] + objs.get(n).height / 2 for n in self.task.object_names if n not in exclude]
+        return max(tops, default=0.0)
+
+    def _object_state(self, name: str | None) -> skill_registry.ObjectState | None:
         if name is None or name == "door":
             return None
         pos, rot = self.object_pose(name)
         spec = objs.get(name)
-        return tasks.ObjectState(pos, rot[:, 2].copy(), self._start[name], spec.height / 2,
+        return skill_registry.ObjectState(pos, rot[:, 2].copy(), self._start[name], spec.height / 2,
                                  self.touching_gripper(name), spec.rolls)
 
-    def measure(self) -> tasks.Measurement:
+    def measure(self) -> skill_registry.Measurement:
         t = self.task
-        return tasks.Measurement(self._object_state(t.target), self._object_state(t.second),
+        return skill_registry.Measurement(self._object_state(t.target), self._object_state(t.second),
                                  float(np.degrees(self.door_angle())), t.direction)
 
     def scene_objects(self) -> list[dict]:
@@ -270,12 +339,15 @@ class MiniWaveEnv(gymnasium.Env):
 
     def _info(self) -> dict:
         t = self.task
+        index = progress.current_index(self, self.plan)
         return {
             "instruction": t.instruction, "skill": t.skill, "level": t.level, "target": t.target,
-            "second": t.second, "direction": t.direction, "variation": t.variation,
-            "success": bool(tasks.success(t.skill, self.measure())), "objects": self.scene_objects(),
-            "plan": primitives.plan(t.skill, t.target, t.second, t.direction),  # privileged: labelling only
-            "door_angle": float(np.degrees(self.door_angle())), "table": t.table,
+            "second": t.second, "direction": t.direction, "variation": t.variation, "phrasing": t.phrasing,
+            "success": skill_registry.success(t.skill, self.measure()), "objects": self.scene_objects(),
+            # privileged (the simulator's own view of progress): for labels, the oracle parser, evaluation
+            "plan": list(self.plan), "primitive_index": index, "primitive": self.plan[index],
+            "door_angle": float(np.degrees(self.door_angle())), "table": t.table, "light": self.light().tolist(),
+            "steps": self.steps, "time_s": self.steps * self.dt,
         }
 
     # --------------------------------------------------------------------------------------- rendering

@@ -61,7 +61,7 @@ HANDLE_TOP = 0.22
 # across the table (in front of the robot) sees the cabinet's back instead of its door. From here the fingers
 # of a top-down grasp stand beside the object, not in front of it, and the door's face is in view.
 POLICY_CAMERA_POS = (0.72, 0.62, 1.10)
-POLICY_CAMERA_LOOKAT = (0.45, -0.02, 0.03)
+POLICY_CAMERA_LOOKAT = (0.47, 0.02, 0.0)
 PATCH_METRES = 0.09  # table width one 32-px patch of a 224-px image covers at the look-at point
 
 

@@ -15,12 +15,10 @@ import numpy as np
 from . import instructions as instr
 from . import objects as objs
 from . import scene
-from .skills import DOOR_SKILLS, check_level, check_skill
+from . import skills
+from .skills import (DOOR_SKILLS, X_RANGE, Y_RANGE, Measurement, ObjectState, check_level, check_skill,  # noqa: F401
+                     eligible_targets, success)
 
-# Where objects may stand (world metres). x is bounded by the Panda's comfortable reach in front and
-# by the cabinet behind; the policy camera frames this area.
-X_RANGE = (0.36, 0.62)
-Y_RANGE = (-0.26, 0.26)
 GRIPPER_CLEARANCE = 0.075  # free gap between objects so open fingers fit between them
 DOOR_SWING_RADIUS = scene.DOOR_WIDTH + 0.08
 
@@ -69,34 +67,11 @@ class Task:
     changing_light: bool
     door_angle: float            # initial hinge angle (rad)
     variation: str = "seen"
-    split: str = "train"
+    phrasing: str = "train"      # which instruction templates: "train" or held-out "test"
 
     @property
     def object_names(self) -> tuple[str, ...]:
         return tuple(p.name for p in self.placements)
-
-
-def eligible_targets(skill: str) -> list[str]:
-    """Objects that this skill can be demonstrated on (a sphere cannot be knocked over)."""
-    if skill in ("push_front", "push_aside"):
-        return [o.name for o in objs.CATALOG if not o.rolls]
-    if skill == "knock_over":
-        return [o.name for o in objs.CATALOG if o.tall]
-    return [o.name for o in objs.CATALOG]
-
-
-def _target_region(task_skill: str, spec: objs.ObjectSpec, direction: str | None) -> tuple[tuple, tuple]:
-    (x0, x1), (y0, y1) = X_RANGE, Y_RANGE
-    if task_skill == "push_front":      # 10 cm forward must stay clear of the cabinet
-        x1 = min(x1, 0.52)
-    elif task_skill == "knock_over":    # it falls forward: keep its length in front of it free
-        x1 = min(x1, scene.CAB_FRONT_X - spec.height - 0.04)
-    elif task_skill == "push_aside":    # room on the side it is pushed to and behind the push; the hand,
-        y0, y1 = (-0.12, 0.10) if direction == "left" else (-0.10, 0.12)  # turned sideways, clear of the door
-        x1 = min(x1, 0.55)
-    elif task_skill == "place":         # it is lowered from above: stay near the middle
-        x0, x1, y0, y1 = 0.40, 0.60, -0.18, 0.18
-    return (x0, x1), (y0, y1)
 
 
 def _keep_outs(skill: str, target: Placement | None, spec: objs.ObjectSpec | None, direction: str | None):
@@ -107,9 +82,10 @@ def _keep_outs(skill: str, target: Placement | None, spec: objs.ObjectSpec | Non
         discs.append((*hinge, DOOR_SWING_RADIUS))
         discs.append((0.62, 0.0, 0.1))  # the hand's approach to the handle
     elif target is not None and spec is not None:
-        d = {"push_front": (1, 0), "knock_over": (1, 0), "push_aside": (0, 1 if direction == "left" else -1)}.get(skill)
-        if d is not None:  # the swept corridor: behind (hand start) to past the end position
-            reach = (spec.height + 0.05) if skill == "knock_over" else 0.16
+        sk = skills.get(skill)
+        if sk.push_direction is not None:  # the swept corridor: behind (hand start) to past the end position
+            d = skills.PUSH_DIRECTIONS[sk.push_direction(direction)]
+            reach = sk.corridor if sk.corridor is not None else spec.height + 0.05
             for s in np.linspace(-0.12, reach, 7):  # wide enough for the hand, not just the object
                 discs.append((target.x + d[0] * s, target.y + d[1] * s, spec.footprint_radius + 0.04))
             # where the hand comes down behind the object: its 20 cm long side must not land on a neighbour
@@ -138,7 +114,7 @@ def _layout(rng, skill, names, target, second, direction) -> list[Placement] | N
         spec = objs.get(name)
         r = spec.footprint_radius
         if name == target and not door:
-            (x0, x1), (y0, y1) = _target_region(skill, spec, direction)
+            (x0, x1), (y0, y1) = skills.get(skill).target_region(spec, direction)
         else:
             (x0, x1), (y0, y1) = X_RANGE, Y_RANGE
         for _ in range(60):
@@ -158,12 +134,12 @@ def _layout(rng, skill, names, target, second, direction) -> list[Placement] | N
     return out
 
 
-def sample_task(rng: np.random.Generator, level: int, skill: str, variation: str = "seen", split: str = "train",
+def sample_task(rng: np.random.Generator, level: int, skill: str, variation: str = "seen", phrasing: str = "train",
                 target: str | None = None, object_names: list[str] | None = None, max_tries: int = 200) -> Task:
     """Draw a feasible task. `target` / `object_names` pin the target and the scene's objects."""
     level, skill, var = check_level(level), check_skill(skill), get_variation(variation)
-    if split not in ("train", "test"):
-        raise ValueError(f"split must be 'train' or 'test', not {split!r}")
+    if phrasing not in ("train", "test"):
+        raise ValueError(f"phrasing must be 'train' or 'test', not {phrasing!r}")
     door = skill in DOOR_SKILLS
     if target is not None and not door:
         objs.get(target)
@@ -214,7 +190,7 @@ def sample_task(rng: np.random.Generator, level: int, skill: str, variation: str
         scene_objects = [instr.SceneObject(objs.get(p.name), np.array([p.x, p.y, objs.get(p.name).height / 2]))
                          for p in placements]
         try:
-            text = instr.make_instruction(level, skill, scene_objects, rng, split=split,
+            text = instr.make_instruction(level, skill, scene_objects, rng, phrasing,
                                           target=None if door else tgt, second=second, direction=direction)
         except instr.InstructionError:
             if object_names is not None and level <= 2:
@@ -223,60 +199,5 @@ def sample_task(rng: np.random.Generator, level: int, skill: str, variation: str
         light = (float(rng.uniform(0.3, 0.45)), float(rng.uniform(-np.pi, np.pi)), float(rng.uniform(1.0, 1.35)))
         door_angle = float(rng.uniform(0.0, 0.05)) if skill != "close_door" else float(rng.uniform(1.45, 1.62))
         return Task(level, skill, tgt, second, direction, tuple(placements), text, int(rng.choice(var.tables)),
-                    light, var.changing_light, door_angle, var.name, split)
+                    light, var.changing_light, door_angle, var.name, phrasing)
     raise RuntimeError(f"could not sample a feasible {skill!r} task at level {level} in {max_tries} tries")
-
-
-# ---------------------------------------------------------------------------------------------------------------
-# Success checks: functions of what the simulator measures, so a test can drive them with real rollouts.
-
-@dataclass
-class ObjectState:
-    pos: np.ndarray        # world centre
-    up: np.ndarray         # the object's local z axis in world
-    start: np.ndarray      # centre when the episode began
-    rest_z: float          # centre height when standing on the table
-    touched_by_gripper: bool
-    rolls: bool = False    # a sphere: no "upright" for it
-
-    @property
-    def tilt(self) -> float:
-        return float(np.degrees(np.arccos(np.clip(self.up[2], -1.0, 1.0))))
-
-    @property
-    def on_table(self) -> bool:
-        return self.pos[2] < self.rest_z + 0.015
-
-
-@dataclass
-class Measurement:
-    """What the success checks look at, read off the simulator by the env each step."""
-    target: ObjectState | None
-    second: ObjectState | None
-    door_angle_deg: float
-    direction: str | None = None
-
-
-def success(skill: str, m: Measurement) -> bool:
-    t, b = m.target, m.second
-    if skill == "pick":
-        return t.pos[2] - t.rest_z >= 0.10
-    if skill == "place":  # a sphere is upright whichever way it lies
-        upright = t.tilt < 15 or t.rolls
-        return t.on_table and upright and not t.touched_by_gripper
-    if skill == "move_near":
-        moved = np.linalg.norm((t.pos - t.start)[:2]) > 0.05
-        near = np.linalg.norm((t.pos - b.pos)[:2]) < 0.10
-        return bool(moved and near and t.on_table and not t.touched_by_gripper)
-    if skill == "open_door":
-        return m.door_angle_deg > 80
-    if skill == "close_door":
-        return m.door_angle_deg < 10
-    if skill == "push_front":
-        return t.pos[0] - t.start[0] >= 0.10
-    if skill == "push_aside":
-        dy = t.pos[1] - t.start[1]
-        return dy >= 0.10 if m.direction == "left" else dy <= -0.10
-    if skill == "knock_over":
-        return t.tilt > 60 and t.pos[2] < t.rest_z
-    raise ValueError(f"unknown skill {skill!r}")

@@ -1,0 +1,68 @@
+"""What the policy image shows, measured with segmentation renders: true colours, changing light, a visible grasp."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pivot_r.sim import objects, observability as ob
+
+
+@pytest.fixture(scope="module")
+def env224():
+    from pivot_r.sim.env import MiniWaveEnv
+
+    e = MiniWaveEnv(image_size=112)
+    yield e
+    e.close()
+
+
+@pytest.mark.parametrize("rgb, word", [((240, 120, 10), "orange"), ((240, 205, 25), "yellow"),
+                                       ((120, 200, 40), "green"), ((60, 160, 70), "green"),
+                                       ((80, 140, 230), "blue"), ((130, 60, 200), "purple"),
+                                       ((235, 140, 175), "pink"), ((200, 25, 25), "red"), ((220, 220, 215), "white")])
+def test_colour_words(rgb, word):
+    assert ob.colour_word(rgb) == word
+
+
+def test_every_object_renders_its_colour_word(env224):
+    """Each object alone on the table, on seen and unseen tables and under changing light."""
+    result = ob.measure_colours(env224, seeds=range(2))
+    wrong = {name: [(r["variation"], r["rgb"], r["word"]) for r in c["renders"] if r["word"] != c["colour"]]
+             for name, c in result.items()}
+    assert not any(wrong.values()), wrong
+    assert set(result) == {o.name for o in objects.CATALOG}
+    assert all(r["pixels"] > 20 for c in result.values() for r in c["renders"]), "every object is in view"
+
+
+def test_orange_and_yellow_green_and_yellow_are_told_apart(env224):
+    c = ob.measure_colours(env224, variations=("seen",), seeds=[0])
+    hues = {name: c[name]["renders"][0]["word"] for name in c}
+    assert hues["juice bottle"] == "orange" and hues["chips tube"] == "yellow" == hues["sponge"]
+    assert hues["tennis ball"] == "green" == hues["toy block"]
+
+
+def test_changing_light_changes_the_image(env224):
+    light = ob.measure_light(env224, seeds=range(3), steps=60)
+    assert light["min_swing"] >= 0.25, light["changing_light"]
+    assert light["seen_spread"] > 0.02, "seen episodes differ in light as their tasks say"
+
+
+def test_key_light_matters(env224):
+    """Turning the key light off must darken the table: the image depends on the light we vary."""
+    env224.reset(seed=0, options={"skill": "pick", "level": 1})
+    before = env224.render_camera().astype(float).mean()
+    k = env224.model.light("key").id
+    saved = env224.model.light_diffuse[k].copy()
+    env224.model.light_diffuse[k] = 0
+    try:
+        after = env224.render_camera().astype(float).mean()
+    finally:
+        env224.model.light_diffuse[k] = saved
+    assert after < 0.8 * before
+
+
+@pytest.mark.parametrize("skill", ["pick", "move_near", "open_door", "push_front"])
+def test_the_target_stays_in_view_during_the_demo(env224, skill):
+    """Grasp and lift included: >= 30 % of the target's unoccluded area visible in >= 90 % of frames."""
+    result = ob.measure_occlusion(env224, [skill], episodes=1)[skill]
+    assert result["share_of_frames_ok"] >= 0.9, result

@@ -1,0 +1,63 @@
+"""Primitive progress from simulator measurements, on expert rollouts and on rollouts the expert never made."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pivot_r.expert import Expert
+from pivot_r.sim.skills import SKILLS
+
+
+def _rollout(env, seed, skill):
+    """Run the expert; return its labels and the env's progress index before each action."""
+    obs, info = env.reset(seed=seed, options={"skill": skill, "level": 2})
+    expert = Expert(env)
+    expert.reset()
+    labels, reported = [], []
+    done = False
+    while not done:
+        action, index = expert.act()
+        labels.append(index)
+        reported.append(info["primitive_index"])
+        obs, _, terminated, truncated, info = env.step(action)
+        done = terminated or truncated
+    return np.array(labels), np.array(reported), info
+
+
+def test_progress_agrees_with_the_expert(fast_env):
+    """On successful expert demos the env's current primitive matches the expert's own label on >= 95 % of steps."""
+    agree = total = 0
+    for skill in SKILLS:
+        labels, reported, info = _rollout(fast_env, 21, skill)
+        assert info["success"], skill
+        agree += int((labels == reported).sum())
+        total += len(labels)
+    assert agree / total >= 0.95, f"agreement {agree / total:.3f}"
+
+
+def test_info_reports_the_current_primitive_for_any_actions(fast_env):
+    obs, info = fast_env.reset(seed=3, options={"skill": "pick", "level": 1})
+    assert info["primitive_index"] == 0 and info["primitive"] == info["plan"][0]
+    rng = np.random.default_rng(0)
+    for _ in range(10):
+        *_, info = fast_env.step(rng.uniform(-1, 1, 7))
+        assert 0 <= info["primitive_index"] < len(info["plan"])
+        assert info["primitive"] == info["plan"][info["primitive_index"]]
+
+
+def test_dropping_the_object_mid_lift_steps_progress_back(fast_env):
+    env = fast_env
+    obs, info = env.reset(seed=4, options={"skill": "pick", "level": 1})
+    expert = Expert(env)
+    expert.reset()
+    while info["primitive_index"] < 2:  # until the lift has begun
+        action, _ = expert.act()
+        *_, info = env.step(action)
+    for _ in range(3):  # lift a little more, then open the fingers
+        action, _ = expert.act()
+        *_, info = env.step(action)
+    assert info["primitive"].name == "move up" and not info["success"]
+    for _ in range(8):
+        *_, info = env.step(np.array([0, 0, 0, 0, 0, 0, -1.0]))
+    assert info["primitive_index"] < 2, "a dropped object has to be grasped again"
+    assert not env.touching_gripper(env.task.target)

@@ -29,11 +29,18 @@ egl:
 	  { echo "could not install libegl1/libegl-mesa0: install them (or OSMesa and MUJOCO_GL=osmesa) by hand"; exit 1; }; }
 
 # Headless Chromium (Debian's package) for the viewer test that screenshots an exported replay.
+# Only root can apt-get install it. Root (CI) gets it installed, and a failed install stops the build so a
+# missing browser is never taken for a pass. Anyone else is told why, and that one test skips.
 browser:
-	@[ "$${PIVOT_R_SKIP_BROWSER:-0}" = 1 ] || command -v chromium >/dev/null 2>&1 || { \
+	@if [ "$${PIVOT_R_SKIP_BROWSER:-0}" = 1 ] || command -v chromium >/dev/null 2>&1; then :; \
+	elif [ "$$(id -u)" = 0 ]; then \
 	  echo "installing Debian's chromium for the viewer's browser test"; \
 	  (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null) || \
-	  { echo "could not install chromium: run as root, or set PIVOT_R_SKIP_BROWSER=1 to skip that test"; exit 1; }; }
+	  { echo "could not install chromium: install it by hand, or set PIVOT_R_SKIP_BROWSER=1 to skip that test"; exit 1; }; \
+	else \
+	  echo "chromium is not installed and installing it needs root (apt-get install chromium):"; \
+	  echo "  the viewer's browser test will be skipped"; \
+	fi
 
 # The main job at smoke size (< 10 min on 2 cores): a small dataset, the expert's success table and a
 # MeshCat HTML replay. Set PIVOT_R_SMOKE=0 for the full size.

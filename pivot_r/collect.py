@@ -6,15 +6,27 @@
 Each (level, skill, k) episode gets its own seed derived from --seed, so the same --seed gives the same
 demos whatever the number of workers or their scheduling. Failed demos are dropped and counted; the
 summary's last line is `kept=K attempted=A`.
+
+Safety: every argument is checked before anything starts; a lock (`<out>.lock`) refuses a second
+collector on the same --out; temporary files left by killed runs are removed; a worker that dies (killed
+for memory, say) has its episode retried once in a fresh worker, and a second death fails the run. The
+file is published only when complete and holding at least one demo (exit status 1 otherwise).
 """
 from __future__ import annotations
 
 import argparse
+import fcntl
+import heapq
 import json
+import math
 import multiprocessing as mp
+import multiprocessing.connection
+import os
+import re
 import signal
 import sys
 import time
+import traceback
 from collections import defaultdict
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -25,6 +37,24 @@ from tqdm import tqdm
 from .sim.skills import LEVELS, SKILLS, check_level, check_skill
 from .sim.tasks import get_variation
 
+PHRASINGS = ("train", "test")        # instruction phrasings: the training templates or the held-out ones
+IMAGE_SIZES = (16, 1024)             # smallest and largest policy image side we accept, in pixels
+OUT_SUFFIXES = (".hdf5", ".h5")
+# Test-only hooks: a worker SIGKILLs itself on the job with this index (its position in make_jobs' list),
+# every time, or only the first time when a marker file path is given (the marker records "done once"
+# across processes, since the retry runs in a fresh one).
+KILL_EPISODE_ENV = "PIVOT_R_TEST_KILL_EPISODE"
+KILL_MARKER_ENV = "PIVOT_R_TEST_KILL_MARKER"
+
+
+def _say(message: str) -> None:
+    """A note on stderr that does not garble the progress bar."""
+    tqdm.write(f"collect: {message}", file=sys.stderr)
+
+
+class CollectError(RuntimeError):
+    """The run cannot go on (a worker died twice, an episode raised, another collector holds --out)."""
+
 
 @dataclass(frozen=True)
 class Job:
@@ -32,6 +62,9 @@ class Job:
     skill: str
     episode: int
     seed: int
+
+    def describe(self) -> str:
+        return f"episode (level={self.level}, skill={self.skill}, episode={self.episode}, seed={self.seed})"
 
 
 def episode_seed(base: int, level: int, skill: str, episode: int) -> int:
@@ -48,6 +81,143 @@ def make_jobs(levels, skills, episodes: int, seed: int) -> list[Job]:
     return jobs
 
 
+# ------------------------------------------------------------------------------------------ arguments
+def _finite(name: str, value) -> float:
+    try:
+        value = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a number, not {value!r}") from None
+    if not math.isfinite(value):
+        raise ValueError(f"{name} must be finite, not {value}")
+    return value
+
+
+def check_out(out) -> Path:
+    """Refuse an --out that could only fail at the end of the run, when the demos would be lost."""
+    out = Path(out)
+    if out.is_dir():
+        raise ValueError(f"--out {out} is an existing directory; name a file inside it, e.g. {out / 'demos.hdf5'}")
+    if out.suffix.lower() not in OUT_SUFFIXES:
+        raise ValueError(f"--out must end in {' or '.join(OUT_SUFFIXES)}, not {str(out)!r}")
+    # The parent may not exist yet (we create it), but its nearest existing ancestor must be a folder
+    # we can write into.
+    ancestor = out.absolute().parent
+    while not ancestor.exists():
+        ancestor = ancestor.parent
+    if not ancestor.is_dir():
+        raise ValueError(f"--out {out}: cannot create its folder, {ancestor} is a file")
+    if not os.access(ancestor, os.W_OK | os.X_OK):
+        raise ValueError(f"--out {out}: folder {ancestor} is not writable")
+    return out
+
+
+def check_arguments(levels, skills, episodes: int, variation: str, *, workers: int = 1, noise: float = 0.0,
+                    valid_fraction: float = 0.0, image_size: int = 224, control_hz: float = 10.0,
+                    phrasing: str = "train", out=None, seed: int = 0):
+    """Raise ValueError, saying what is allowed, for any bad argument; return the checked levels and skills.
+
+    Called before anything starts (no worker, no file), so a typo never costs a run.
+    """
+    levels = [check_level(int(lv)) for lv in levels]
+    skills = [check_skill(s) for s in skills]
+    get_variation(variation)
+    if int(episodes) != episodes or episodes < 1:
+        raise ValueError(f"--episodes-per-task must be an integer >= 1, not {episodes}")
+    if int(seed) != seed or seed < 0:  # SeedSequence, which derives the episode seeds, takes no negatives
+        raise ValueError(f"--seed must be an integer >= 0, not {seed}")
+    if int(workers) != workers or workers < 1:
+        raise ValueError(f"--workers must be an integer >= 1, not {workers}")
+    if _finite("--noise", noise) < 0:
+        raise ValueError(f"--noise must be >= 0 (a standard deviation), not {noise}")
+    if not 0.0 <= _finite("--valid-fraction", valid_fraction) < 1.0:
+        raise ValueError(f"--valid-fraction must be in [0, 1), not {valid_fraction}")
+    if int(image_size) != image_size or not IMAGE_SIZES[0] <= image_size <= IMAGE_SIZES[1]:
+        raise ValueError(f"--image-size must be an integer in [{IMAGE_SIZES[0]}, {IMAGE_SIZES[1]}], not {image_size}")
+    if _finite("--control-hz", control_hz) <= 0:
+        raise ValueError(f"--control-hz must be > 0, not {control_hz}")
+    if phrasing not in PHRASINGS:
+        raise ValueError(f"--phrasing must be one of {', '.join(PHRASINGS)}, not {phrasing!r}")
+    if out is not None:
+        check_out(out)
+    return levels, skills
+
+
+def worker_count(requested: int, n_jobs: int) -> int:
+    """More workers than jobs or cores only costs memory (each holds a simulator and a renderer)."""
+    # sched_getaffinity counts the cores this process may use (a container or taskset may allow fewer
+    # than os.cpu_count() reports).
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    n = max(1, min(requested, n_jobs, cores))
+    if n < requested:
+        _say(f"using {n} worker(s), not {requested}: {n_jobs} job(s), {cores} core(s)")
+    return n
+
+
+# ------------------------------------------------------------------------------------ the output file
+class OutputLock:
+    """An exclusive, non-blocking flock on `<out>.lock`, held for the whole run.
+
+    The lock file is removed on release so a finished run leaves only its dataset. Removing a lock file
+    is safe only because `acquire` checks, once it holds the lock, that the path still names the file it
+    locked: otherwise it locked a file a previous holder had just unlinked, and it tries again.
+    """
+
+    def __init__(self, out: Path):
+        self.out = Path(out)
+        self.path = self.out.with_name(self.out.name + ".lock")
+        self.fd: int | None = None
+
+    def acquire(self) -> "OutputLock":
+        for _ in range(100):
+            fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                os.close(fd)
+                raise CollectError(f"another collector is writing {self.out} (lock {self.path})") from None
+            try:
+                same = os.path.samestat(os.fstat(fd), os.stat(self.path))
+            except FileNotFoundError:
+                same = False
+            if same:
+                self.fd = fd
+                return self
+            os.close(fd)  # we locked a file that its holder unlinked on release: lock the new one
+        raise CollectError(f"could not take the lock {self.path}")
+
+    def release(self) -> None:
+        if self.fd is None:
+            return
+        try:
+            self.path.unlink(missing_ok=True)  # while still holding it: see the class docstring
+        finally:
+            os.close(self.fd)
+            self.fd = None
+
+    def __enter__(self):
+        return self.acquire()
+
+    def __exit__(self, *exc):
+        self.release()
+
+
+def remove_stale_temp_files(out: Path) -> int:
+    """Delete the temporary files (`.{out.name}.<random>.tmp`) of collectors that were killed.
+
+    Call only while holding the OutputLock: then no live collector of `out` exists, so they are all dead
+    runs' leftovers. The random part has no dot, so `.a.hdf5.h5.x.tmp` (a temp of `a.hdf5.h5`) is not
+    taken for a temp of `a.hdf5`.
+    """
+    pattern = re.compile(rf"\.{re.escape(out.name)}\.[A-Za-z0-9_]+\.tmp")
+    removed = 0
+    for path in out.parent.iterdir():
+        if pattern.fullmatch(path.name) and path.is_file():
+            path.unlink(missing_ok=True)
+            removed += 1
+    return removed
+
+
+# -------------------------------------------------------------------------------------- running jobs
 _ENV = None
 _SETTINGS: dict = {}
 
@@ -56,10 +226,11 @@ def _init_worker(settings: dict, is_subprocess: bool = True) -> None:
     global _ENV, _SETTINGS
     from .sim.env import MiniWaveEnv
 
-    if is_subprocess:  # Ctrl-C is the main process's to handle: it terminates the pool and cleans up
+    if is_subprocess:  # Ctrl-C is the main process's to handle: it stops the workers and cleans up
         signal.signal(signal.SIGINT, signal.SIG_IGN)
     _SETTINGS = settings
-    _ENV = MiniWaveEnv(image_size=settings["image_size"], split=settings["split"])
+    _ENV = MiniWaveEnv(image_size=settings["image_size"], phrasing=settings["phrasing"],
+                       control_hz=settings["control_hz"])
 
 
 def _close_worker() -> None:
@@ -78,40 +249,231 @@ def _run(job: Job):
     return job, demo
 
 
-def check_arguments(levels, skills, episodes: int, variation: str):
-    """Raise ValueError, with what is allowed, for a bad level, skill, episode count or variation."""
-    levels = [check_level(int(lv)) for lv in levels]
-    skills = [check_skill(s) for s in skills]
-    get_variation(variation)
-    if episodes < 1:
-        raise ValueError(f"--episodes-per-task must be >= 1, not {episodes}")
-    return levels, skills
+def _test_kill_hook(index: int) -> None:
+    """Test only: die like a worker the kernel killed for memory, on the chosen job."""
+    if os.environ.get(KILL_EPISODE_ENV) != str(index):
+        return
+    marker = os.environ.get(KILL_MARKER_ENV)
+    if marker:
+        if os.path.exists(marker):
+            return  # already died once on it: let the retry live
+        Path(marker).touch()
+    os.kill(os.getpid(), signal.SIGKILL)
 
 
+def _worker_main(conn, settings: dict) -> None:
+    """A worker process: build one env, then run the jobs the parent sends, one at a time, until None."""
+    try:
+        _init_worker(settings, is_subprocess=True)
+    except BaseException:
+        conn.send(("init_error", None, traceback.format_exc()))
+        return
+    try:
+        while True:
+            try:
+                message = conn.recv()
+            except EOFError:  # the parent is gone: nobody wants the results
+                return
+            if message is None:
+                return
+            index, job = message
+            _test_kill_hook(index)
+            try:
+                reply = ("ok", index, _run(job)[1])
+            except Exception:
+                reply = ("error", index, traceback.format_exc())
+            conn.send(reply)
+    except (BrokenPipeError, ConnectionResetError):
+        return
+    finally:
+        _close_worker()
+
+
+def _death(process) -> str:
+    code = process.exitcode
+    if code is not None and code < 0:
+        name = signal.Signals(-code).name
+        hint = " (killed: out of memory?)" if -code == signal.SIGKILL else ""
+        return f"signal {name}{hint}"
+    return f"exit code {code}"
+
+
+class _Workers:
+    """Worker processes that each run one job at a time, with results handed back in job order.
+
+    Not multiprocessing.Pool (its imap waits forever for a worker killed by SIGKILL) nor
+    ProcessPoolExecutor (one death breaks the whole pool without saying whose job it was, and it cannot
+    stop running workers on Ctrl-C). Here every worker is a process with its own pipe: the parent waits
+    on all pipes and process sentinels at once, so a death is seen at once and is pinned on exactly
+    the job that worker held. That job is retried once in a fresh worker; a second death fails the run.
+    """
+
+    def __init__(self, jobs: list[Job], settings: dict, n_workers: int):
+        self.jobs, self.settings, self.n_workers = jobs, settings, n_workers
+        self.ctx = mp.get_context("spawn")  # fork would copy the parent's MuJoCo/EGL state
+        self.workers: dict = {}            # process -> [pipe end, index of the job it holds or None]
+        self.deaths: dict[int, int] = defaultdict(int)
+        # Look-ahead: jobs run at most this far past the next one to hand back, which bounds the demos
+        # held in memory while an early, slow episode is still running.
+        self.window = 2 * n_workers
+
+    def _start(self):
+        parent_end, child_end = self.ctx.Pipe()
+        process = self.ctx.Process(target=_worker_main, args=(child_end, self.settings), daemon=True)
+        process.start()
+        child_end.close()  # only the child holds it now: its death ends the pipe
+        self.workers[process] = [parent_end, None]
+        return process
+
+    def _dispatch(self, process, pending: list, next_out: int) -> None:
+        conn, held = self.workers[process]
+        if held is None and pending and pending[0] < next_out + self.window:
+            index = heapq.heappop(pending)  # the earliest job first: it is the one the output waits for
+            conn.send((index, self.jobs[index]))
+            self.workers[process][1] = index
+
+    def _on_message(self, process, results: dict) -> None:
+        conn = self.workers[process][0]
+        kind, index, payload = conn.recv()
+        if kind == "init_error":
+            raise CollectError(f"a worker could not build the environment:\n{payload}")
+        if kind == "error":
+            raise CollectError(f"{self.jobs[index].describe()} raised:\n{payload}")
+        results[index] = payload
+        self.workers[process][1] = None
+
+    def _on_death(self, process, pending: list) -> None:
+        conn, held = self.workers.pop(process)
+        conn.close()
+        process.join(timeout=5)  # its pipe is closed, so it is dead or exiting; make sure
+        if process.is_alive():
+            process.kill()
+            process.join()
+        if held is None:
+            return  # idle: nothing lost; a replacement starts if there is work left
+        self.deaths[held] += 1
+        job = self.jobs[held].describe()
+        if self.deaths[held] > 1:
+            raise CollectError(f"a worker died twice on {job}, {_death(process)}: giving up, nothing was written")
+        _say(f"the worker running {job} died, {_death(process)}: retrying it once in a fresh worker")
+        heapq.heappush(pending, held)
+
+    def results(self):
+        """Yield (job, demo) in job order; raise CollectError when a job cannot be done."""
+        pending, results, next_out = list(range(len(self.jobs))), {}, 0  # pending: a heap of job indices
+        while next_out < len(self.jobs):
+            while len(self.workers) < min(self.n_workers, len(pending) + self._busy()):
+                self._start()
+            for process in list(self.workers):
+                self._dispatch(process, pending, next_out)
+            by_handle = {}
+            for process, (conn, _) in self.workers.items():
+                by_handle[conn] = by_handle[process.sentinel] = process
+            ready = mp.connection.wait(list(by_handle))
+            for process in {by_handle[h] for h in ready}:
+                # A reply first, even if the worker died right after sending it (its death is handled
+                # on the next round). No reply means its pipe closed or its process ended: a death.
+                conn = self.workers[process][0]
+                if conn.poll():
+                    try:
+                        self._on_message(process, results)
+                        continue
+                    except EOFError:  # the pipe closed, maybe halfway through a reply
+                        pass
+                elif process.is_alive():
+                    continue
+                self._on_death(process, pending)
+            while next_out in results:
+                yield self.jobs[next_out], results.pop(next_out)
+                next_out += 1
+
+    def _busy(self) -> int:
+        return sum(held is not None for _, held in self.workers.values())
+
+    def close(self) -> None:
+        """Stop every worker: politely when idle, by force otherwise. Never leaves one running."""
+        for process, (conn, _) in self.workers.items():
+            try:
+                conn.send(None)
+            except OSError:
+                pass
+        deadline = time.time() + 10
+        for process in self.workers:
+            process.join(timeout=max(0.0, deadline - time.time()) if self._all_idle() else 0)
+            if process.is_alive():
+                process.terminate()
+                process.join(timeout=5)
+            if process.is_alive():
+                process.kill()
+                process.join()
+        for conn, _ in self.workers.values():
+            conn.close()
+        self.workers.clear()
+
+    def _all_idle(self) -> bool:
+        return self._busy() == 0
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+def run_jobs(jobs: list[Job], settings: dict, workers: int):
+    """Yield (job, demo) in job order.
+
+    A single worker runs in this process: no start-up cost, and no separate worker whose death could be
+    survived (if this process is killed, the next run removes its temporary file).
+    """
+    if workers > 1:
+        with _Workers(jobs, settings, workers) as pool:
+            yield from pool.results()
+        return
+    _init_worker(settings, is_subprocess=False)
+    try:
+        for job in jobs:
+            yield _run(job)
+    finally:
+        _close_worker()
+
+
+# ------------------------------------------------------------------------------------------ collecting
 def collect(levels, skills, episodes: int, seed: int, out: str | Path, workers: int = 1, image_size: int = 224,
-            variation: str = "seen", split: str = "train", noise: float = 0.0, valid_fraction: float = 0.1,
-            progress: bool = True) -> dict:
-    """Collect and write the dataset; returns the summary (per skill / level attempted and kept)."""
+            variation: str = "seen", phrasing: str = "train", noise: float = 0.0, valid_fraction: float = 0.1,
+            progress: bool = True, control_hz: float = 10.0) -> dict:
+    """Collect and write the dataset; returns the summary (per skill / level attempted and kept).
+
+    Raises ValueError for a bad argument (before starting anything) and CollectError when the run cannot
+    finish (another collector holds `out`, a worker died twice, an episode raised). Nothing is written
+    then, nor when no episode succeeds (the summary says "written": False).
+    """
     from .data import DatasetWriter
     from .sim.env import EnvConfig
 
-    levels, skills = check_arguments(levels, skills, episodes, variation)
+    levels, skills = check_arguments(levels, skills, episodes, variation, workers=workers, noise=noise,
+                                     valid_fraction=valid_fraction, image_size=image_size,
+                                     control_hz=control_hz, phrasing=phrasing, out=out, seed=seed)
+    out = Path(out)
     jobs = make_jobs(levels, skills, episodes, seed)
-    settings = {"image_size": image_size, "split": split, "noise": noise, "variation": variation}
-    env_config = {**asdict(EnvConfig(image_size=image_size, split=split)), "variation": variation,
-                  "noise": noise, "seed": seed, "levels": levels, "skills": skills, "episodes_per_task": episodes}
+    workers = worker_count(workers, len(jobs))
+    settings = {"image_size": image_size, "phrasing": phrasing, "noise": noise, "variation": variation,
+                "control_hz": control_hz}
+    env_config = {**asdict(EnvConfig(image_size=image_size, phrasing=phrasing, control_hz=control_hz)),
+                  "variation": variation, "noise": noise, "seed": seed, "levels": levels, "skills": skills,
+                  "episodes_per_task": episodes}
     stats = {"skill": defaultdict(lambda: [0, 0]), "level": defaultdict(lambda: [0, 0])}
     lengths = []
+    durations: dict[str, list[float]] = defaultdict(list)  # seconds of each kept demo, per skill
     rng = np.random.default_rng(seed)
     t0 = time.time()
-    with DatasetWriter(out, env_config) as writer:
-        if workers > 1:
-            pool = mp.get_context("spawn").Pool(workers, initializer=_init_worker, initargs=(settings,))
-            results = pool.imap(_run, jobs)  # ordered: the file's demo order never depends on timing
-        else:
-            pool = None
-            _init_worker(settings, is_subprocess=False)
-            results = map(_run, jobs)
+    out.parent.mkdir(parents=True, exist_ok=True)  # the lock file lives next to the dataset
+    with OutputLock(out):
+        removed = remove_stale_temp_files(out)
+        if removed:
+            _say(f"removed {removed} temporary file(s) left next to {out} by killed runs")
+        writer = DatasetWriter(out, env_config)
+        results = run_jobs(jobs, settings, workers)
         try:
             for job, demo in tqdm(results, total=len(jobs), desc="collect", unit="demo", disable=not progress):
                 for key, value in (("skill", job.skill), ("level", job.level)):
@@ -120,34 +482,50 @@ def collect(levels, skills, episodes: int, seed: int, out: str | Path, workers: 
                 if not demo.success:
                     continue
                 lengths.append(demo.length)
+                durations[job.skill].append(demo.length / control_hz)
                 info = demo.info
                 meta = {"instruction": info["instruction"], "level": job.level, "skill": job.skill,
                         "target": info["target"], "second": info["second"], "direction": info["direction"],
-                        "seed": job.seed, "variation": variation, "split": split, "table": info["table"]}
+                        "seed": job.seed, "variation": variation, "phrasing": phrasing, "table": info["table"]}
                 writer.add(demo, meta, "valid" if rng.random() < valid_fraction else "train")
-        finally:
-            if pool is not None:
-                pool.terminate()
-                pool.join()
+            written = bool(lengths)
+            if written:
+                writer.close()
             else:
-                _close_worker()
+                writer.abort()  # an empty dataset would only fail later, in training
+        except BaseException:
+            writer.abort()
+            raise
+        finally:
+            results.close()  # stops the workers now, whatever happened, not when the generator is collected
     elapsed = time.time() - t0
     kept = sum(v[1] for v in stats["skill"].values())
-    return {"out": str(out), "attempted": len(jobs), "kept": kept, "seconds": round(elapsed, 1),
-            "demos_per_minute": round(60 * len(jobs) / max(elapsed, 1e-9), 1), "workers": workers,
-            "mean_length": round(float(np.mean(lengths)), 1) if lengths else 0.0,
-            "per_skill": {k: {"attempted": a, "kept": s} for k, (a, s) in stats["skill"].items()},
+    return {"out": str(out), "written": written, "attempted": len(jobs), "kept": kept,
+            "seconds": round(elapsed, 1), "demos_per_minute": round(60 * len(jobs) / max(elapsed, 1e-9), 1),
+            "workers": workers, "mean_length": round(float(np.mean(lengths)), 1) if lengths else 0.0,
+            "control_hz": control_hz,
+            "per_skill": {k: {"attempted": a, "kept": s, "mean_seconds": _rounded_mean(durations[k]),
+                              "max_seconds": round(max(durations[k], default=0.0), 2)}
+                          for k, (a, s) in stats["skill"].items()},
             "per_level": {str(k): {"attempted": a, "kept": s} for k, (a, s) in stats["level"].items()}}
 
 
+def _rounded_mean(values) -> float:
+    return round(float(np.mean(values)), 2) if values else 0.0
+
+
 def format_summary(summary: dict) -> str:
-    lines = [f"{'':12s} {'attempted':>9s} {'kept':>6s} {'success':>8s}"]
+    lines = [f"{'':12s} {'attempted':>9s} {'kept':>6s} {'success':>8s} {'mean s':>7s} {'max s':>6s}"]
     for group in ("per_skill", "per_level"):
         for k, v in summary[group].items():
             name = k if group == "per_skill" else f"level {k}"
-            lines.append(f"{name:12s} {v['attempted']:9d} {v['kept']:6d} {100 * v['kept'] / v['attempted']:7.1f}%")
+            row = f"{name:12s} {v['attempted']:9d} {v['kept']:6d} {100 * v['kept'] / v['attempted']:7.1f}%"
+            if "max_seconds" in v:
+                row += f" {v['mean_seconds']:7.1f} {v['max_seconds']:6.1f}"
+            lines.append(row)
+    where = summary["out"] if summary.get("written", True) else "nothing written"
     lines.append(f"{summary['seconds']:.0f} s, {summary['demos_per_minute']} demos/min with {summary['workers']} "
-                 f"worker(s), mean length {summary['mean_length']} steps -> {summary['out']}")
+                 f"worker(s), mean length {summary['mean_length']} steps -> {where}")
     lines.append(f"kept={summary['kept']} attempted={summary['attempted']}")
     return "\n".join(lines)
 
@@ -156,42 +534,58 @@ def _interrupt(signum, frame):
     raise KeyboardInterrupt
 
 
-def main(argv=None) -> int:
+def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m pivot_r.collect", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--levels", type=int, nargs="+", default=list(LEVELS))
     p.add_argument("--skills", nargs="+", default=["all"], help=f"'all' or some of: {' '.join(SKILLS)}")
     p.add_argument("--episodes-per-task", type=int, default=10, help="episodes per (level, skill)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--workers", type=int, default=1)
-    p.add_argument("--out", required=True)
-    p.add_argument("--image-size", type=int, default=224)
+    p.add_argument("--workers", type=int, default=1, help="worker processes (capped at the jobs and the cores)")
+    p.add_argument("--out", required=True, help="the dataset file to write (.hdf5 or .h5)")
+    p.add_argument("--image-size", type=int, default=224, help=f"policy image side, {IMAGE_SIZES[0]}..{IMAGE_SIZES[1]}")
+    p.add_argument("--control-hz", type=float, default=10.0, help="policy (action) rate of the env")
     p.add_argument("--variation", default="seen")
-    p.add_argument("--split", default="train", choices=["train", "test"], help="instruction phrasings")
-    p.add_argument("--noise", type=float, default=0.0, help="std of action noise the expert executes")
-    p.add_argument("--valid-fraction", type=float, default=0.1)
+    p.add_argument("--phrasing", default="train", choices=PHRASINGS,
+                   help="instruction phrasings: the training templates or the held-out test ones")
+    p.add_argument("--noise", type=float, default=0.0, help="std of action noise the expert executes (>= 0)")
+    p.add_argument("--valid-fraction", type=float, default=0.1, help="share of demos in the valid mask, [0, 1)")
     p.add_argument("--summary-json", help="also write the summary here (e.g. data/results/expert_success.json)")
+    return p
+
+
+def main(argv=None) -> int:
+    p = _parser()
     args = p.parse_args(argv)
     skills = list(SKILLS) if args.skills == ["all"] else args.skills
+    try:
+        check_arguments(args.levels, skills, args.episodes_per_task, args.variation, workers=args.workers,
+                        noise=args.noise, valid_fraction=args.valid_fraction, image_size=args.image_size,
+                        control_hz=args.control_hz, phrasing=args.phrasing, out=args.out, seed=args.seed)
+    except ValueError as e:
+        p.error(str(e))
     # Ctrl-C and `kill` both clean up: no temporary file left, no workers left running. SIGINT is set
     # explicitly because a process started in the background inherits it ignored.
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, _interrupt)
     try:
-        check_arguments(args.levels, skills, args.episodes_per_task, args.variation)
-    except ValueError as e:
-        p.error(str(e))
-    try:
         summary = collect(args.levels, skills, args.episodes_per_task, args.seed, args.out, args.workers,
-                          args.image_size, args.variation, args.split, args.noise, args.valid_fraction)
+                          args.image_size, args.variation, args.phrasing, args.noise, args.valid_fraction,
+                          control_hz=args.control_hz)
     except KeyboardInterrupt:
         print("interrupted: no dataset was written", file=sys.stderr)
         return 130
+    except CollectError as e:
+        print(f"collect: {e}", file=sys.stderr)
+        return 1
     if args.summary_json:
         Path(args.summary_json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.summary_json).write_text(json.dumps(summary, indent=2) + "\n")
+    if not summary["written"]:
+        print(f"collect: every one of the {summary['attempted']} episode(s) failed: nothing was written to "
+              f"{args.out}", file=sys.stderr)
     print(format_summary(summary))
-    return 0
+    return 0 if summary["written"] else 1
 
 
 if __name__ == "__main__":

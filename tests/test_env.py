@@ -93,6 +93,7 @@ def test_policy_camera_frames_the_workspace(env):
 
 @pytest.mark.parametrize("options, message", [
     ({"skill": "fly"}, "unknown skill"),
+    ({"skill": "pick", "phrasing": "val"}, "phrasing"),
     ({"skill": "pick", "level": 5}, "unknown instruction level"),
     ({"skill": "pick", "variation": "underwater"}, "unknown variation"),
     ({"skill": "pick", "target": "banana"}, "unknown object"),
@@ -153,4 +154,57 @@ def test_optional_wrist_camera():
     obs, _ = env.reset(seed=0, options={"skill": "pick", "level": 1})
     assert obs["rgb_wrist"].shape == (48, 48, 3) and env.observation_space.contains(obs)
     assert not np.array_equal(obs["rgb_wrist"], obs["rgb"])
+    env.close()
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+def test_non_finite_action_is_refused_and_changes_nothing(fast_env, bad):
+    fast_env.reset(seed=1, options={"skill": "pick", "level": 1})
+    before = (fast_env.data.qpos.copy(), fast_env.target_pos.copy(), fast_env.q_target.copy(), fast_env.steps)
+    action = np.zeros(7)
+    action[2] = bad
+    with pytest.raises(ValueError, match="non-finite"):
+        fast_env.step(action)
+    after = (fast_env.data.qpos, fast_env.target_pos, fast_env.q_target, fast_env.steps)
+    assert all(np.array_equal(a, b) for a, b in zip(before, after))
+    *_, info = fast_env.step(np.zeros(7))  # and the env still works
+    assert np.all(np.isfinite(fast_env.state()))
+
+
+def test_wrong_action_shape_is_refused(fast_env):
+    fast_env.reset(seed=1, options={"skill": "pick", "level": 1})
+    with pytest.raises(ValueError, match="7 numbers"):
+        fast_env.step(np.zeros(6))
+
+
+def test_bad_task_option_leaves_the_env_as_it_was(fast_env):
+    obs, info = fast_env.reset(seed=1, options={"skill": "pick", "level": 1})
+    task = fast_env.task
+    with pytest.raises(ValueError, match="Task"):
+        fast_env.reset(options={"task": "garbage"})
+    assert fast_env.task is task
+    fast_env.step(np.zeros(7))
+
+
+def test_image_left_is_the_robots_left_and_image_up_is_far():
+    """The spatial words are in the robot's frame; the rolled policy camera shows them the same way."""
+    from pivot_r.sim.env import MiniWaveEnv
+
+    env = MiniWaveEnv(image_size=224)
+    env.reset(seed=0, options={"skill": "pick", "level": 1})
+    m, d = env.model, env.data
+    cam = m.camera("policy").id
+    pos, rot = d.cam_xpos[cam], d.cam_xmat[cam].reshape(3, 3)
+
+    def pixel(p):
+        q = rot.T @ (np.asarray(p) - pos)
+        return np.array([q[0] / -q[2], -q[1] / -q[2]])  # (column, row) directions, row grows downward
+
+    for x in tasks.X_RANGE:
+        for y in tasks.Y_RANGE:
+            here = pixel([x, y, 0.0])
+            left = pixel([x, y + 0.05, 0.0]) - here
+            far = pixel([x + 0.05, y, 0.0]) - here
+            assert left[0] < 0 and abs(left[1]) < 0.5 * abs(left[0]), "robot's left is image left"
+            assert far[1] < 0 and abs(far[0]) < 0.5 * abs(far[1]), "away from the robot is image up"
     env.close()

@@ -66,3 +66,15 @@ def test_the_target_stays_in_view_during_the_demo(env224, skill):
     """Grasp and lift included: >= 30 % of the target's unoccluded area visible in >= 90 % of frames."""
     result = ob.measure_occlusion(env224, [skill], episodes=1)[skill]
     assert result["share_of_frames_ok"] >= 0.9, result
+
+
+def test_a_stored_frame_replays_with_its_light(env224):
+    """qpos + the stored key light + the table re-render the recorded policy image exactly."""
+    from pivot_r.expert import record_demo
+
+    demo = record_demo(env224, seed=2, options={"skill": "pick", "level": 2, "variation": "changing_light"})
+    assert np.ptp(demo.light[:, 0]) > 0.05, "the light changed during the demo"
+    table = demo.info["table"]
+    for t in (0, len(demo.qpos) // 2, len(demo.qpos) - 1):
+        again = env224.show_frame(demo.qpos[t], demo.light[t], table)
+        assert np.array_equal(again, demo.rgb[t]), t

@@ -1,8 +1,10 @@
 """The meshcat viewer: built once, moved by update(), parked objects hidden, and a replay that a real
 browser draws with the arm in it.
 
-The browser test needs Debian's chromium (`make test` installs it). Without it the test FAILS, so a
-broken setup is never mistaken for a pass; set PIVOT_R_SKIP_BROWSER=1 to skip it on purpose.
+The browser test needs Debian's chromium on PATH. `make test` installs it when run as root (CI is), and
+fails if root cannot install it, so CI never mistakes a missing browser for a pass. A user who is not root
+cannot install it: `make browser` says so, and this test is skipped with the reason (`pytest -rs` shows
+it). Set PIVOT_R_SKIP_BROWSER=1 to skip it on purpose.
 """
 from __future__ import annotations
 
@@ -23,7 +25,6 @@ import meshcat
 import mujoco
 from PIL import Image
 
-CHROMIUM = "/usr/bin/chromium"
 WIDTH, HEIGHT = 800, 600
 # Two arm poses far apart (joint 1 swings the whole arm across the table), both over the table.
 POSE_A = np.array([0.6, -0.3, 0.0, -2.2, 0.0, 1.9, 0.8])
@@ -164,6 +165,35 @@ def test_static_html_is_self_contained_and_atomic(model, tmp_path):
     assert out.stat().st_mode & 0o777 == 0o666 & ~mv._umask(), "permissions like any file written with open()"
 
 
+@pytest.mark.parametrize("fps", [0, -5, float("nan"), float("inf"), "fast", None])
+def test_export_replay_refuses_a_bad_frame_rate(model, tmp_path, fps):
+    with pytest.raises(ValueError, match="fps must be"):
+        export_replay(model, _episode(model, n=2), tmp_path / "r.html", fps=fps)
+    assert list(tmp_path.iterdir()) == [], "nothing is written for a refused replay"
+
+
+def test_export_replay_refuses_bad_qpos(model, tmp_path):
+    good = _episode(model, n=3)
+    with_nan, with_inf = good.copy(), good.copy()
+    with_nan[1, 4] = np.nan
+    with_inf[2, 0] = np.inf
+    cases = [(good[0], r"shape \(T, %d\)" % model.nq),          # one frame, not a sequence: 1-D
+             (good[:, :-1], r"shape \(T, %d\)" % model.nq),     # one position short
+             (good[None], r"shape \(T, %d\)" % model.nq),       # 3-D
+             (good[:0], "T >= 1"),                                # no frame at all
+             (with_nan, r"finite: frame 1, qpos\[4\] is nan"),
+             (with_inf, r"finite: frame 2, qpos\[0\] is inf"),
+             ([[0.0] * model.nq, [0.0]], "array of numbers"),     # ragged
+             ([["a"] * model.nq], "array of numbers")]
+    for frames, message in cases:
+        with pytest.raises(ValueError, match=message):
+            export_replay(model, frames, tmp_path / "r.html")
+    with pytest.raises(ValueError, match="finite"):
+        MeshcatViewer(model).animate(with_nan)  # the viewer's own entry point checks the same
+    assert list(tmp_path.iterdir()) == []
+    assert export_replay(model, [list(f) for f in good], tmp_path / "r.html", fps=2.5).exists(), "lists are fine"
+
+
 def test_live_cell_starts_and_stops_the_server(model):
     # The live path: meshcat's zmq/websocket server runs as a subprocess on localhost.
     viewer = MeshcatViewer(model)
@@ -201,7 +231,8 @@ CHROMIUM_FLAGS = [
 def _screenshot(html: Path, tmp_path: Path) -> np.ndarray:
     png = html.with_suffix(".png")
     profile = tmp_path / f"profile-{html.stem}"
-    cmd = [CHROMIUM, *CHROMIUM_FLAGS, f"--user-data-dir={profile}", f"--screenshot={png}", html.as_uri()]
+    cmd = [shutil.which("chromium"), *CHROMIUM_FLAGS, f"--user-data-dir={profile}", f"--screenshot={png}",
+           html.as_uri()]
     result = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
     assert result.returncode == 0 and png.exists(), f"chromium failed:\n{result.stderr[-2000:]}"
     image = np.asarray(Image.open(png).convert("RGB"), dtype=np.int16)
@@ -231,9 +262,11 @@ def _table_pixels(image) -> float:
 def test_browser_draws_the_arm_in_the_replay(model, tmp_path):
     if os.environ.get("PIVOT_R_SKIP_BROWSER") == "1":
         pytest.skip("PIVOT_R_SKIP_BROWSER=1")
-    if not (os.path.exists(CHROMIUM) or shutil.which("chromium")):
-        pytest.fail(f"{CHROMIUM} not found: run `make test`, which installs it (apt-get install -y chromium), "
-                    "or set PIVOT_R_SKIP_BROWSER=1 to skip this test on purpose")
+    if shutil.which("chromium") is None:
+        # `make browser` installs it for root (and fails the build if it cannot), so under `make test` this
+        # skip only happens for users who cannot install it.
+        pytest.skip("chromium not found on PATH: run `make browser` as root (apt-get install chromium) "
+                    "to run this test")
 
     frames = _episode(model)
     with_arm = _screenshot(export_replay(model, frames, tmp_path / "replay.html"), tmp_path)

@@ -216,9 +216,22 @@ class MiniWaveEnv(gymnasium.Env):
         if self.task.changing_light:  # brightness and direction drift within one episode (t in seconds)
             intensity = intensity * (1.0 + LIGHT_SWING * np.sin(LIGHT_RATE * t))
             az = az + LIGHT_TURN_RATE * t
-        m = self.model
-        m.light_diffuse[self._key_light] = intensity
-        m.light_dir[self._key_light] = (np.cos(az) * np.cos(el) * 0.5, np.sin(az) * np.cos(el) * 0.5, -np.sin(el))
+        self._apply_light(intensity, (np.cos(az) * np.cos(el), np.sin(az) * np.cos(el), -np.sin(el)))
+
+    def _apply_light(self, intensity: float, direction) -> None:
+        m, k = self.model, self._key_light
+        m.light_diffuse[k] = intensity
+        m.light_dir[k] = direction
+        mujoco.mj_camlight(m, self.data)  # the renderer reads the light's world direction from data
+
+    def show_frame(self, qpos: np.ndarray, light: np.ndarray, table: int, camera: str = "policy") -> np.ndarray:
+        """Re-render a stored frame from what a dataset keeps (qpos, key light, table): replays show the light
+        the demo was recorded under. The env's episode state is overwritten; reset() before stepping again."""
+        self.data.qpos[:] = qpos
+        self.model.geom_matid[self._table_geom] = self.model.mat(f"table{int(table)}").id
+        mujoco.mj_forward(self.model, self.data)
+        self._apply_light(float(light[0]), light[1:4])
+        return self.render_camera(camera)
 
     # -------------------------------------------------------------------------------------------- step
     def step(self, action):
@@ -247,9 +260,14 @@ class MiniWaveEnv(gymnasium.Env):
         d.ctrl[7:9] = FINGER_OPEN * (1 - (self.gripper_cmd + 1) / 2)
         for _ in range(self.frame_skip):
             mujoco.mj_step(self.model, d)
+        # mj_step leaves poses from before its last integration: recompute them, so the image, the state and
+        # the stored qpos all describe the same instant (and a replay from qpos renders the same image)
+        mujoco.mj_kinematics(self.model, d)
         self.steps += 1
         if self.task.changing_light:
             self._set_light(self.steps * self.dt)
+        else:
+            mujoco.mj_camlight(self.model, d)
         info = self._info()
         terminated = bool(info["success"])
         truncated = self.steps >= cfg.step_limit(self.task.skill)

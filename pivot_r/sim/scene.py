@@ -71,13 +71,16 @@ class SceneConfig:
     image_size: int = 224        # policy camera resolution (square); sizes the offscreen buffer
 
 
-def look_at_xyaxes(pos, lookat) -> tuple[float, ...]:
-    """MJCF `xyaxes` of a camera at `pos` looking at `lookat`, image up as close to world up as possible."""
-    pos, lookat = np.asarray(pos, float), np.asarray(lookat, float)
+def look_at_xyaxes(pos, lookat, up_hint=(1.0, 0.0, 0.0)) -> tuple[float, ...]:
+    """MJCF `xyaxes` of a camera at `pos` looking at `lookat`, rolled so that `up_hint` points up in the image.
+
+    The policy camera's image up is world +x (away from the robot), so the image's left is the robot's left:
+    the words "left", "right", "behind" mean the same in the instructions and in the picture."""
+    pos, lookat, hint = (np.asarray(v, float) for v in (pos, lookat, up_hint))
     back = (pos - lookat) / np.linalg.norm(pos - lookat)  # a MuJoCo camera looks along its -z
-    right = np.cross([0.0, 0.0, 1.0], back)
-    right /= np.linalg.norm(right)
-    up = np.cross(back, right)
+    up = hint - (hint @ back) * back
+    up /= np.linalg.norm(up)
+    right = np.cross(up, back)
     return tuple(float(v) for v in np.concatenate([right, up]))
 
 

@@ -217,6 +217,36 @@ def _umask() -> int:
     return mask
 
 
+def check_fps(fps) -> float:
+    """A replay's frame rate: a finite number > 0 (0 or NaN would give the player no time axis)."""
+    try:
+        value = float(fps)
+    except (TypeError, ValueError):
+        raise ValueError(f"fps must be a number, not {fps!r}") from None
+    if not np.isfinite(value) or value <= 0:
+        raise ValueError(f"fps must be finite and > 0, not {fps}")
+    return value
+
+
+def check_qpos_frames(model: mujoco.MjModel, qpos_frames) -> np.ndarray:
+    """Replay frames as a (T, nq) float array with T >= 1, all finite: else a ValueError saying what is wrong.
+
+    NaN or inf positions would otherwise become NaN transforms that three.js draws as nothing, silently.
+    """
+    try:
+        frames = np.asarray(qpos_frames, dtype=float)
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"qpos frames must be a (T, {model.nq}) array of numbers: {e}") from None
+    if frames.ndim != 2 or frames.shape[1] != model.nq or len(frames) == 0:
+        raise ValueError(f"expected qpos frames of shape (T, {model.nq}) with T >= 1, got {frames.shape}")
+    bad = ~np.isfinite(frames)
+    if bad.any():
+        t, i = np.argwhere(bad)[0]
+        raise ValueError(f"qpos frames must be finite: frame {t}, qpos[{i}] is {frames[t, i]} "
+                         f"({int(bad.any(axis=1).sum())} of {len(frames)} frames affected)")
+    return frames
+
+
 def _safe(name: str) -> str:
     return name.replace("/", "_").replace(" ", "_")
 
@@ -333,9 +363,8 @@ class MeshcatViewer:
         pose), which keeps the HTML small. Bodies that enter or leave the stage get a visibility track.
         The still scene is left at the first frame, which is what a viewer shows before pressing play.
         """
-        frames = np.asarray(qpos_frames, dtype=float)
-        if frames.ndim != 2 or frames.shape[1] != self.model.nq:
-            raise ValueError(f"expected qpos frames of shape (T, {self.model.nq}), got {frames.shape}")
+        fps = check_fps(fps)
+        frames = check_qpos_frames(self.model, qpos_frames)
         poses, visible = self._episode_poses(frames)
         anim = Animation(default_framerate=fps)
         moving = [g for g in self._geom_vis if not np.allclose(poses[g], poses[g][0], atol=1e-6)]
@@ -449,7 +478,13 @@ def scene_html(commands: list[dict], title: str = "MiniWave") -> str:
 
 
 def export_replay(model: mujoco.MjModel, qpos_frames, path, fps: float = 10, groups=(0, 2)) -> Path:
-    """Write an episode (a sequence of qpos arrays) as a self-contained, playable HTML replay."""
+    """Write an episode (a sequence of qpos arrays) as a self-contained, playable HTML replay.
+
+    Raises ValueError, before building anything, for fps that is not finite and > 0 and for qpos frames
+    that are not a finite (T, model.nq) array.
+    """
+    fps = check_fps(fps)
+    qpos_frames = check_qpos_frames(model, qpos_frames)
     viewer = MeshcatViewer(model, groups=groups)
     viewer.animate(qpos_frames, fps=fps)
     return viewer.static_html(path)

@@ -1,21 +1,31 @@
 """Language instructions for MiniWave at the paper's four levels.
 
-An instruction is a template (per level, split and skill) with slots filled by referring expressions:
+An instruction is a template (per level, phrasing split and skill) with slots filled by referring expressions:
 
     level 1  machine-style "verb + noun" with the object's catalogue name ("pick the milk carton");
     level 2  natural sentences that name the target, by name or synonym ("can you take the glue off the table?");
-    level 3  the target is never named: only what it is for ("could you grab something to pour on my cereal?");
-    level 4  the target is never named: appearance, size and location ("push the object behind the red can").
+    level 3  the target is never named: only what it is for ("could you please go and grab something to pour on
+             my cereal?");
+    level 4  the target is never named: appearance, size and location ("take the object that is behind the red can
+             and push it forward").
 
-Referring expressions are generated from the scene, never written per scene, and each one is kept only if it
-picks out the target alone among the scene's objects; every comparison has a clarity margin so the expression
-also stays true when a human would look at the picture (an object 1 cm further left is not "the leftmost").
-Templates are split into "train" and held-out "test" phrasings so that generalisation to unseen wording can be
-measured; no template string is used by both splits.
+Referring expressions are generated from the scene, never written per scene, and each one is kept only if a
+person looking at the scene would pick exactly the target without hesitating:
+  * level 3 decides this by meaning: every intent phrase is tagged with the intents it expresses
+    (`FUNCTION_PHRASES`, `CATEGORY_PHRASES`, vocabulary `INTENTS`), every object lists the intents it can serve
+    (`ObjectSpec.serves`), and a phrase is used only if the target is the one scene object that serves them all;
+  * level 4 comparisons need a clear margin over every other object they range over (the constants below).
+Templates are split into "train" and held-out "test" phrasings (the *phrasing split*; the dataset's demo split is
+a different thing) so that generalisation to unseen wording can be measured; no template string is in both.
 
-Spatial frame. Positions are world (x, y[, z]) in metres; the policy camera looks over the robot's shoulder, so
-as seen in the policy image: left = +y, right = -y, "far"/"behind"/"at the back" = +x (farther from the robot
-and camera), "near"/"in front"/"closest to the robot" = -x.
+No garden paths. At levels 3 and 4 every object slot is followed only by punctuation or "and", so nothing after
+the referring expression can be read as part of it ("Move the yellow one closer to you a little to the left" was
+one); and location phrases after a noun are relative clauses ("the one that's closer to you"), so a motion verb
+cannot take them as its goal ("take the object behind the red can" can be read as "put it behind the can").
+
+Spatial frame. Positions are world (x, y[, z]) in metres: left = +y, right = -y, "far"/"behind"/"at the back" = +x
+(farther from the robot), "near"/"in front"/"closest to you" = -x. The policy camera's documentation says how its
+image shows this frame.
 
 `describe` returns structured `Expression`s (text plus what they assert), so tests can re-check every claim
 independently; `referring_expressions` is the plain-text view of it.
@@ -28,10 +38,11 @@ from typing import Sequence
 
 import numpy as np
 
-from .objects import ObjectSpec
-from .skills import DOOR_SKILLS, LEVELS, SKILLS, check_level, check_skill
+from .objects import CATALOG, ObjectSpec
+from .skills import DOOR_SKILLS, LEVELS, REGISTRY, SKILLS, check_level, check_skill
 
-SPLITS: tuple[str, ...] = ("train", "test")
+PHRASINGS: tuple[str, ...] = ("train", "test")   # the phrasing split: which templates a task may use
+SPLITS = PHRASINGS                                # the older name, kept for callers that import it
 DIRECTIONS: tuple[str, ...] = ("left", "right")
 
 
@@ -51,19 +62,19 @@ class Expression:
 
     kind / key:
       name          (noun,)                         level 1-2: the catalogue name or a synonym
-      function      (phrase,)                       level 3: the object's own intent phrase
-      category      (categories...)                 level 3: "something to drink" etc., one such object present
+      function      (intents...)                    level 3: an intent phrase only the target serves
+      category      (intents...)                    level 3: a broad one ("something to drink"), same rule
       appearance    (phrase,)                       level 4: catalogue appearance phrase
       colour        (colour,)                       only object of that colour
       colour_shape  (colour, shape)                 only object with both
-      colour_size   (colour, size word)             only object with both
+      colour_size   (colour, size word)             "small"/"large" among its colour mates, by a clear ratio
       shape         (shape,)                        only object of that shape
-      size          (attr, group_kind, group_value) attr in tall/short/big/small/thin, extreme in the group
-      size_abs      ("tall" | "short",)             "the tall one": clearly taller/shorter than all others
-      spatial       (side, group_kind, group_value) side in left/right/back/front, extreme in the group
-      middle        ()                              middle one of three, left to right
+      size          (attr, group_kind, group_value) attr in tall/short/big/small/thin, beats every group member
+      size_abs      ("tall" | "short",)             "the only tall object": tall, and every other one is not
+      spatial       (side, group_kind, group_value) side in left/right/back/front, leads every group member
+      middle        ()                              middle one of three standing in a side-to-side row
       relation      (rel, anchor name)              rel in behind/front/left/right/near, relative to the anchor
-    group_kind is "all", "colour" or "shape" (the objects the superlative ranges over).
+    group_kind is "all", "colour" or "shape" (the objects the comparison ranges over).
     """
     text: str
     kind: str
@@ -71,37 +82,58 @@ class Expression:
 
 
 # ---------------------------------------------------------------------------------------------------------------
-# Clarity margins (metres unless noted). Chosen so a person looking at a 224 px image would agree: 4 cm is
-# about a third of a patch at the table's distance and wider than the pose noise of a settled object.
+# Clarity margins (metres unless noted). Each is a margin over EVERY other object a phrase ranges over, not just
+# over the runner-up of one group, and each is big enough that a person glancing at the table would not hesitate
+# (the layout keeps objects >= 7.5 cm apart, objects are 3-9 cm across).
 
-SUPERLATIVE_MARGIN = 0.04   # "leftmost" needs a 4 cm lead over the runner-up
-MIDDLE_MARGIN = 0.04        # "the middle one" needs 4 cm to each neighbour
-RELATION_MIN = 0.06         # "A behind B": A at least 6 cm behind B ...
+# Location. 8 cm is more than the width of any object, so the leader is clearly past the others rather than
+# beside them, and it survives the few centimetres that perspective shifts an object in the image.
+SIDE_MARGIN = 0.08          # "the leftmost one", "the one that's closer to you": 8 cm lead over each other one
+MIDDLE_GAP = 0.08           # "the middle one of the three": 8 cm sideways to each neighbour ...
+MIDDLE_ROW_SLOPE = 0.5      # ... and each neighbour at most 0.5x as far front/back as sideways (a row, not a column)
+RELATION_MIN = 0.08         # "A behind B": A at least 8 cm behind B (past it, not beside it) ...
 RELATION_CONE = 0.7         # ... and at most 0.7x as far sideways (within ~35 degrees of straight behind)
 LOOSE_MIN = 0.0             # no other object may even arguably be behind B: nothing behind it at all ...
 LOOSE_CONE = 1.5            # ... within ~56 degrees of straight behind
-NEAREST_RATIO = 1.5         # "the object closest to B": the runner-up is 1.5x as far ...
+NEAREST_RATIO = 1.5         # "the object closest to B": every other object is 1.5x as far ...
 NEAREST_GAP = 0.05          # ... and 5 cm further
-HEIGHT_MARGIN = 0.025       # "the tallest": 2.5 cm taller than the runner-up
-WIDTH_MARGIN = 0.015        # "the thinnest": 1.5 cm narrower
-VOLUME_RATIO = 1.3          # "the biggest": 30 % more volume
-ABS_HEIGHT_RATIO = 1.6      # "the tall one": 1.6x the height of every other object
-SIZE_WORD_GAP = 0.04        # "the large white object": 4 cm of height from every other object of that colour
+
+# Size. Heights are compared by ratio as well as by difference because perspective scales a far object down by
+# up to ~20 % against a near one; a 25 % lead (and 2.5 cm) still reads the same way from anywhere on the table.
+HEIGHT_RATIO = 1.25         # "the tallest / the shorter": 1.25x the height of each other one ...
+HEIGHT_MARGIN = 0.025       # ... and 2.5 cm more
+# "Thin" has two readings: narrow (the glue stick) and flat (the sponge). The target must win under both, so
+# "the thinner box" is never the milk carton while a flat sponge is there.
+WIDTH_MARGIN = 0.015        # its largest horizontal extent 1.5 cm less than each other one's ...
+THICKNESS_MARGIN = 0.01     # ... and its smallest extent in any direction 1 cm less
+# Volume grows with the cube of size, so 2x volume is only ~1.26x in each direction: the least a person calls
+# "bigger" at a glance. The heights must agree too: a tall thin stick is not "bigger" than a squat ball, nor
+# "smaller" than it.
+VOLUME_RATIO = 2.0
+# Absolute words are only used when the scene splits into clearly different sizes: "the only short object" must
+# be short, and nothing else may be arguably short (the 6.6 cm apple next to a 4 cm sponge is short too).
+SHORT_MAX = 0.08            # short: under 8 cm (a hand's width) ...
+NOT_SHORT_MIN = 0.12        # ... and every other object at least 12 cm tall
+TALL_MIN = 0.16             # tall: at least 16 cm ...
+NOT_TALL_MAX = 0.10         # ... and every other object at most 10 cm
+COLOUR_SIZE_RATIO = 1.5     # "the small red one": each other red object 1.5x its height (and the other size word)
 
 _SIDES = {"left": np.array([0.0, 1.0]), "right": np.array([0.0, -1.0]),
           "back": np.array([1.0, 0.0]), "front": np.array([-1.0, 0.0])}
 
-# Superlatives ("-most") for groups of three or more, comparatives for pairs: "the red one on the left"
-# reads naturally when there are only two red things, "the leftmost red one" when there are more.
+# Comparatives for pairs, superlatives for groups of three or more: "the left red one" reads naturally when there
+# are only two red things, "the leftmost red one" when there are more. Every form is either a prenominal adjective
+# ("the leftmost one") or a relative clause ("the one that is furthest back"), never a bare prepositional phrase.
 _SPATIAL_WORDS = {
-    "left": (("the {n} on the left", "the {n} further to the left"),
-             ("the leftmost {n}", "the {n} furthest to the left", "the {n} on the far left")),
-    "right": (("the {n} on the right", "the {n} further to the right"),
-              ("the rightmost {n}", "the {n} furthest to the right", "the {n} on the far right")),
-    "back": (("the {n} at the back", "the {n} further from you"),
-             ("the {n} furthest back", "the {n} farthest from you", "the {n} at the very back")),
-    "front": (("the {n} in front", "the {n} closer to you"),
-              ("the {n} closest to you", "the {n} nearest the robot", "the frontmost {n}")),
+    "left": (("the left {n}", "the {n} that is on the left", "the {n} that's further to the left"),
+             ("the leftmost {n}", "the {n} that is furthest to the left", "the {n} that's on the far left")),
+    "right": (("the right {n}", "the {n} that is on the right", "the {n} that's further to the right"),
+              ("the rightmost {n}", "the {n} that is furthest to the right", "the {n} that's on the far right")),
+    "back": (("the {n} that is at the back", "the {n} that's further from you"),
+             ("the {n} that is furthest back", "the {n} that's farthest from you",
+              "the {n} that sits at the very back")),
+    "front": (("the front {n}", "the {n} that is in front", "the {n} that's closer to you"),
+              ("the frontmost {n}", "the {n} that is closest to you", "the {n} that's nearest the robot")),
 }
 _SIZE_WORDS = {
     "tall": (("taller",), ("tallest",)),
@@ -110,27 +142,136 @@ _SIZE_WORDS = {
     "small": (("smaller",), ("smallest", "tiniest")),
     "thin": (("thinner", "slimmer"), ("thinnest", "slimmest")),
 }
-_SHAPE_NOUNS = {"box": ("box", "box-shaped object"), "cylinder": ("cylinder", "cylindrical object"),
-                "sphere": ("round object", "sphere")}
-_ONLY_SHAPE = {"box": ("the only box", "the box-shaped object"),
+# Shape nouns avoid "round" (a can is round seen from above) and a bare "box" (nobody calls a sponge a box).
+_SHAPE_NOUNS = {"box": ("box-shaped object", "rectangular object"), "cylinder": ("cylinder", "cylindrical object"),
+                "sphere": ("sphere", "spherical object")}
+_ONLY_SHAPE = {"box": ("the only box-shaped object", "the rectangular object"),
                "cylinder": ("the only cylinder", "the cylindrical object"),
-               "sphere": ("the only round thing", "the object that could roll away")}
+               "sphere": ("the only sphere", "the spherical object")}
+# Colour + shape, adjectives in English order (shape before colour): "the rectangular yellow object".
+_COLOUR_SHAPE = {"box": ("the {c} box-shaped object", "the rectangular {c} object"),
+                 "cylinder": ("the {c} cylinder", "the cylindrical {c} object"),
+                 "sphere": ("the {c} sphere", "the spherical {c} object")}
+# No "just" or "directly": the cone allows ~35 degrees and any distance, so a word claiming closeness or alignment
+# would be a claim the geometry does not check.
 _REL_WORDS = {
-    "behind": ("the object behind {a}", "the one right behind {a}", "the thing located behind {a}"),
-    "front": ("the object in front of {a}", "the one just in front of {a}", "the thing sitting in front of {a}"),
-    "left": ("the object to the left of {a}", "the one just left of {a}", "the thing on the left side of {a}"),
-    "right": ("the object to the right of {a}", "the one just right of {a}", "the thing on the right side of {a}"),
-    "near": ("the object closest to {a}", "the one right next to {a}", "the thing nearest to {a}"),
+    "behind": ("the object that is behind {a}", "the one that's behind {a}", "the thing that sits behind {a}"),
+    "front": ("the object that is in front of {a}", "the one that's in front of {a}",
+              "the thing that sits in front of {a}"),
+    "left": ("the object that is to the left of {a}", "the one that's on the left side of {a}",
+             "the thing that sits to the left of {a}"),
+    "right": ("the object that is to the right of {a}", "the one that's on the right side of {a}",
+              "the thing that sits to the right of {a}"),
+    "near": ("the object that is closest to {a}", "the one that's nearest to {a}",
+             "the thing that sits closest to {a}"),
 }
 _REL_SIDE = {"behind": "back", "front": "front", "left": "left", "right": "right"}
+_MIDDLE_WORDS = ("the middle one of the three", "the one that is in the middle of the row")
+# Expression kinds that describe an object by itself: the only ones a relation may be anchored on, so phrases
+# never nest ("the object behind the one that is left of ...") and the anchor stays easy to find.
+_INTRINSIC_KINDS = ("appearance", "colour", "colour_shape", "colour_size", "shape")
 
-# Level-3 category intents: the categories each phrase could mean. A snack phrase covers fruit too, because
-# a person asked for "something to eat" would happily bring the apple, so the apple makes it ambiguous.
-CATEGORY_INTENTS: tuple[tuple[frozenset, tuple[str, ...]], ...] = (
-    (frozenset({"drink"}), ("something to drink", "a refreshing beverage", "a cold drink")),
-    (frozenset({"snack", "fruit"}), ("something to eat", "a bite to eat", "a little snack")),
-    (frozenset({"toy"}), ("something to play with", "a plaything")),
-)
+# ---------------------------------------------------------------------------------------------------------------
+# Level 3: intents. A phrase fits an object when the object serves every intent the phrase is tagged with; it is
+# used for the target only when no other object in the scene fits it. So "something to quench my thirst" (drink)
+# is never said while a second drink stands on the table, whichever object's catalogue entry the phrase came from.
+# When unsure whether an object could serve an intent, it does: a spurious fit costs one phrase in some scenes,
+# a missing fit makes an instruction two objects answer.
+
+INTENTS: dict[str, str] = {
+    "drink": "a beverage, drunk as it is (not a vessel to drink from)",
+    "eat": "food to eat as it is",
+    "snack": "a snack between meals",
+    "breakfast": "could be (part of) a light breakfast",
+    "sweet": "tastes sweet",
+    "fizzy": "carbonated",
+    "caffeine": "contains caffeine",
+    "fruit": "is a piece of fruit",
+    "fruity": "made from or tasting of fruit",
+    "citrus": "made from oranges",
+    "vitamin_c": "a good source of vitamin C",
+    "dairy": "made from milk",
+    "calcium": "a good source of calcium",
+    "creamy": "creamy",
+    "cultured": "fermented with cultures",
+    "cereal": "poured on cereal",
+    "coffee_addition": "added to coffee or tea",
+    "spoon": "eaten with a spoon",
+    "no_sugar": "contains no sugar and no calories",
+    "hydrate": "what you drink to rehydrate after exercise",
+    "healthy": "thought of as healthy",
+    "salty": "tastes salty",
+    "crunchy": "crunchy",
+    "movie_night": "had in front of a film",
+    "tree": "grows on a tree",
+    "drinkware": "a vessel to drink from",
+    "hot": "made for hot contents",
+    "adhesive": "sticks things together",
+    "craft": "used in crafts",
+    "clean": "used for cleaning",
+    "dishes": "used for washing dishes",
+    "play": "a toy",
+    "toddler": "a toy a small child plays with",
+    "stack": "can be stacked to build things",
+    "throw": "made to be thrown and caught",
+    "dog": "used to play fetch with a dog",
+    "sport": "used in a racket sport",
+}
+
+# Every catalogue function phrase, tagged with what it asks for (a test checks that each object's own phrases fit
+# it and lists every phrase that fits several objects).
+FUNCTION_PHRASES: dict[str, frozenset[str]] = {p: frozenset(i) for p, i in {
+    "something to pour on my cereal": {"cereal"},
+    "a dairy drink full of calcium": {"drink", "dairy", "calcium"},
+    "something to add to my coffee": {"coffee_addition"},
+    "a creamy snack I can eat with a spoon": {"snack", "creamy", "spoon"},
+    "something for a light breakfast": {"breakfast"},
+    "a cultured dairy treat": {"eat", "dairy", "cultured"},
+    "a fizzy drink": {"drink", "fizzy"},
+    "a sweet sparkling drink": {"drink", "sweet", "fizzy"},
+    "a caffeinated soft drink": {"drink", "fizzy", "caffeine"},
+    "something squeezed from oranges": {"citrus"},
+    "a drink full of vitamin C": {"drink", "vitamin_c"},
+    "something fruity to drink": {"drink", "fruity"},
+    "something to quench my thirst": {"drink"},
+    "a drink with no sugar at all": {"drink", "no_sugar"},
+    "something to drink after running": {"drink", "hydrate"},
+    "something calorie-free to drink": {"drink", "no_sugar"},
+    "something to stick paper together": {"adhesive"},
+    "something for my craft project": {"craft"},
+    "the thing I use to paste photos in an album": {"adhesive"},
+    "a salty snack": {"snack", "salty"},
+    "something crunchy to munch on": {"eat", "crunchy"},
+    "a snack for movie night": {"snack", "movie_night"},
+    "something to hold a hot drink": {"drinkware", "hot"},
+    "something I can sip my tea from": {"drinkware", "hot"},
+    "something to drink hot chocolate from": {"drinkware", "hot"},
+    "a piece of fruit": {"fruit"},
+    "a healthy snack that keeps the doctor away": {"snack", "healthy", "fruit"},
+    "a sweet crunchy fruit from a tree": {"fruit", "sweet", "crunchy", "tree"},
+    "something sweet to eat": {"eat", "sweet"},
+    "something to wash the dishes": {"dishes"},
+    "something to wipe the table clean": {"clean"},
+    "something to scrub the sink with": {"clean"},
+    "something a child can stack": {"stack"},
+    "a piece for building a tower": {"stack"},
+    "something a toddler plays with": {"play", "toddler"},
+    "something to play fetch with the dog": {"dog"},
+    "something to hit with a racket": {"sport"},
+    "something to play catch with": {"throw"},
+}.items()}
+
+# Broad intents: the same table, just phrases that many objects fit ("something to eat": yogurt, chips, apple).
+CATEGORY_PHRASES: dict[str, frozenset[str]] = {p: frozenset(i) for p, i in {
+    "something to drink": {"drink"},
+    "a refreshing beverage": {"drink"},
+    "a cold drink": {"drink"},
+    "something to eat": {"eat"},
+    "a bite to eat": {"eat"},
+    "a little snack": {"snack"},
+    "something to play with": {"play"},
+    "a plaything": {"play"},
+}.items()}
 
 # The door is not a SceneObject (there is exactly one, fixed to the table), so its phrases are fixed per
 # level; level 3 uses whole intent sentences instead of a door phrase.
@@ -161,141 +302,33 @@ def door_phrases(level: int) -> tuple[str, ...]:
     return ()
 
 
+
 # ---------------------------------------------------------------------------------------------------------------
-# Templates. Slots: {t} target, {b} second object (move_near), {dir} left/right (push_aside), {door} door phrase.
+# Templates live in each skill's record (`skills.REGISTRY`); this is the view by level and phrasing.
+# Slots: {t} target, {b} second object (move_near), {dir} left/right (push_aside), {door} door phrase.
 # Level 1/2/4 slots take definite noun phrases ("the red can"); level 3 slots take indefinite intent phrases
-# ("something to pour on my cereal"), so level-3 sentences refer back with "it" rather than repeat the slot.
+# ("something to pour on my cereal"). At levels 3 and 4 an object slot is followed only by punctuation, "and" or
+# the end of the sentence, and the sentence refers back with "it": a direction or place written right after a
+# description would be read as part of it ("push something to wipe the table clean to the left").
 
 TEMPLATES: dict[int, dict[str, dict[str, tuple[str, ...]]]] = {
-    1: {
-        "train": {
-            "pick": ("pick {t}", "pick up {t}"),
-            "place": ("place {t}", "put down {t}"),
-            "move_near": ("move {t} near {b}", "put {t} near {b}"),
-            "open_door": ("open the door", "open the cabinet door"),
-            "close_door": ("close the door", "close the cabinet door"),
-            "push_front": ("push {t} forward", "push {t} away"),
-            "push_aside": ("push {t} {dir}", "push {t} to the {dir}"),
-            "knock_over": ("knock over {t}", "knock {t} over"),
-        },
-        "test": {
-            "pick": ("grasp {t}",),
-            "place": ("set down {t}",),
-            "move_near": ("place {t} next to {b}",),
-            "open_door": ("open the cupboard door",),
-            "close_door": ("shut the door",),
-            "push_front": ("shove {t} forward",),
-            "push_aside": ("slide {t} to the {dir}",),
-            "knock_over": ("topple {t}",),
-        },
-    },
-    2: {
-        "train": {
-            "pick": ("Can you please take {t} off the table?", "Please pick up {t}.",
-                     "Could you grab {t} and lift it up?", "I'd like you to lift {t} off the table."),
-            "place": ("Please put {t} down on the table.", "Could you set {t} back down on the table?",
-                      "You're holding {t}; lower it onto the table, please.", "Go ahead and place {t} on the tabletop."),
-            "move_near": ("Could you move {t} next to {b}?", "Please put {t} close to {b}.",
-                          "Bring {t} over beside {b}, please.", "I'd like {t} to end up near {b}."),
-            "open_door": ("Could you open {door} for me?", "Please open {door}.",
-                          "Swing {door} open, please.", "Can you pull {door} open?"),
-            "close_door": ("Could you close {door}, please?", "Please shut {door}.",
-                           "Push {door} closed, please.", "Can you swing {door} shut?"),
-            "push_front": ("Please push {t} forward.", "Could you push {t} away from you?",
-                           "Slide {t} toward the back of the table, please.",
-                           "Give {t} a push so it moves farther away."),
-            "push_aside": ("Please push {t} to the {dir}.", "Could you slide {t} over to the {dir}?",
-                           "Nudge {t} toward the {dir}, please.", "Give {t} a push to the {dir}."),
-            "knock_over": ("Please knock {t} over.", "Could you tip {t} over?",
-                           "Push {t} so that it falls over.", "Can you topple {t} onto its side?"),
-        },
-        "test": {
-            "pick": ("Would you mind picking {t} up for me?", "Go ahead and raise {t} into the air."),
-            "place": ("Would you rest {t} on the table for me?", "Let go of {t} once it's sitting on the table."),
-            "move_near": ("Would you carry {t} over to {b}?", "Set {t} down right by {b}, please."),
-            "open_door": ("Would you mind opening {door}?", "Go ahead and get {door} open."),
-            "close_door": ("Would you mind closing {door}?", "Go ahead and get {door} shut."),
-            "push_front": ("Would you shove {t} a little further from you?",
-                           "Nudge {t} toward the far side of the table."),
-            "push_aside": ("Would you shove {t} a bit to the {dir}?", "Move {t} sideways to the {dir} by pushing it."),
-            "knock_over": ("Would you mind knocking over {t}?", "Make {t} fall over, please."),
-        },
-    },
-    3: {
-        "train": {
-            "pick": ("Could you please go grab {t} for me?", "I'm looking for {t}; please pick it up.",
-                     "I need {t}. Can you lift it off the table?", "Find {t} and pick it up, please."),
-            "place": ("You're holding {t}; put it down on the table.",
-                      "You have {t} in your hand; set it on the table, please.",
-                      "That's {t} in your gripper. Place it back on the table, please.",
-                      "The gripper has {t} in it; rest it on the table."),
-            "move_near": ("Take {t} and put it close to {b}.", "I want {t} right beside {b}; please move it there.",
-                          "Bring {t} over next to {b}.", "Find {t} and set it down near {b}."),
-            "open_door": ("I need to get something out of the cabinet.",
-                          "Could you give me access to what's inside the cabinet?",
-                          "I'd like to see what's stored in the cabinet.",
-                          "Let me reach inside the cabinet, please."),
-            "close_door": ("The cabinet has been left open; please shut it.", "Keep the dust out of the cabinet, please.",
-                           "I'm done with the cabinet, so close it up.", "Don't leave the cabinet open like that."),
-            "push_front": ("Find {t} and push it forward.", "Give {t} a shove away from you.",
-                           "There's {t} on the table; slide it toward the back.",
-                           "Please nudge {t} farther away from you."),
-            "push_aside": ("Find {t} and push it to the {dir}.", "Slide {t} over to the {dir}, please.",
-                           "There's {t} on the table; nudge it toward the {dir}.", "Could you shove {t} to the {dir}?"),
-            "knock_over": ("Find {t} and knock it over.", "I don't need {t} anymore; tip it over.",
-                           "Could you topple {t}?", "Push {t} hard enough that it falls over."),
-        },
-        "test": {
-            "pick": ("I could really use {t} right now, would you pick it up?",
-                     "Hand me {t} by lifting it off the table."),
-            "place": ("Since you're carrying {t}, go ahead and set it down on the table.",
-                      "You've picked up {t}; now put it back down on the table."),
-            "move_near": ("Could you move {t} so that it ends up by {b}?",
-                          "Carry {t} over and leave it next to {b}."),
-            "open_door": ("I have to grab something that's kept inside the cabinet.",
-                          "Please make the inside of the cabinet reachable."),
-            "close_door": ("Someone forgot to close the cabinet; could you take care of it?",
-                           "Please make sure nothing can fall out of the cabinet."),
-            "push_front": ("Locate {t} and push it toward the far side of the table.",
-                           "Could you move {t} away from you by pushing it?"),
-            "push_aside": ("Locate {t} and move it to the {dir} with a push.", "Push {t} sideways, toward the {dir}."),
-            "knock_over": ("Locate {t} and make it fall onto its side.", "Tip over {t} on the table, please."),
-        },
-    },
-    4: {
-        "train": {
-            "pick": ("Retrieve {t}.", "Pick up {t}, please.", "Could you lift {t} from the table?",
-                     "Grab {t} and hold it up."),
-            "place": ("Set {t} down on the table.", "Put {t} you're holding back on the table.",
-                      "Lower {t} onto the table and let go.", "Place {t} back on the tabletop."),
-            "move_near": ("Move {t} near {b}.", "Put {t} right next to {b}.", "Could you place {t} close to {b}?",
-                          "Take {t} over to {b}."),
-            "open_door": ("Open {door}.", "Pull open {door}.", "Could you swing open {door}?",
-                          "Please open up {door}."),
-            "close_door": ("Close {door}.", "Push shut {door}.", "Could you shut {door} for me?",
-                           "Please swing shut {door}."),
-            "push_front": ("Push {t} forward.", "Slide {t} away from you.", "Give {t} a push toward the back of the table.",
-                           "Shove {t} a bit farther away."),
-            "push_aside": ("Push {t} to the {dir}.", "Slide {t} toward the {dir}.", "Nudge {t} over to the {dir}.",
-                           "Give {t} a shove to the {dir}."),
-            "knock_over": ("Knock over {t}.", "Tip {t} over.", "Make {t} topple over.", "Push {t} until it falls down."),
-        },
-        "test": {
-            "pick": ("I'd like you to get {t} off the table.", "Raise {t} off the tabletop."),
-            "place": ("Please rest {t} on the table.", "Release {t} so it stands on the table."),
-            "move_near": ("Bring {t} so that it's beside {b}.", "Carry {t} over and drop it off near {b}."),
-            "open_door": ("Go ahead and fully open {door}.", "I'd like you to swing open {door}."),
-            "close_door": ("Go ahead and fully close {door}.", "I'd like you to push shut {door}."),
-            "push_front": ("Nudge {t} forward, away from the robot.", "Could you push {t} toward the far edge?"),
-            "push_aside": ("Could you push {t} sideways to the {dir}?", "Move {t} a little to the {dir} by pushing it."),
-            "knock_over": ("Could you knock {t} onto its side?", "Topple {t}, please."),
-        },
-    },
-}
+    level: {phrasing: {s.name: s.templates[level][phrasing] for s in REGISTRY} for phrasing in PHRASINGS}
+    for level in LEVELS}
+
+# Levels whose slots take open-ended descriptions, and what may follow a slot there (see the comment above).
+_CLOSED_SLOT_LEVELS = (3, 4)
+_SLOT_FOLLOWERS = re.compile(r"(?:$|[.,;:?!]| and )")
+
+
+def slot_is_closed(template: str, slot: str) -> bool:
+    """Is every occurrence of `{slot}` in `template` followed by punctuation, " and " or the end?"""
+    marker = "{" + slot + "}"
+    starts = [m.end() for m in re.finditer(re.escape(marker), template)]
+    return all(_SLOT_FOLLOWERS.match(template, i) for i in starts)
 
 
 def template_counts(per_skill: bool = False) -> dict:
-    """{level: {split: number of templates}}, or {level: {split: {skill: n}}} with per_skill=True."""
+    """{level: {phrasing: number of templates}}, or {level: {phrasing: {skill: n}}} with per_skill=True."""
     if per_skill:
         return {lv: {sp: {sk: len(t) for sk, t in by.items()} for sp, by in splits.items()}
                 for lv, splits in TEMPLATES.items()}
@@ -342,6 +375,13 @@ def _volume(spec: ObjectSpec) -> float:
     return float(4.0 / 3.0 * np.pi * h[0] ** 3)
 
 
+def _thickness(spec: ObjectSpec) -> float:
+    """Smallest extent in any direction: what makes a flat sponge look thin."""
+    if spec.shape == "box":
+        return 2.0 * min(spec.half_size)
+    return min(2.0 * spec.half_size[0], spec.height)
+
+
 def _names_expr(t: int, objects: Sequence[SceneObject], level: int) -> list[Expression]:
     spec = objects[t].spec
     nouns = (spec.name,) if level == 1 else names_of(spec)
@@ -351,27 +391,43 @@ def _names_expr(t: int, objects: Sequence[SceneObject], level: int) -> list[Expr
     return [Expression(f"the {n}", "name", (n,)) for n in nouns if not any(mentions(m, n) for m in other)]
 
 
+# ----- level 3 ---------------------------------------------------------------------------------------------------
+
+def phrase_intents(phrase: str) -> frozenset[str]:
+    """The intents a level-3 phrase expresses (from FUNCTION_PHRASES or CATEGORY_PHRASES)."""
+    for table in (FUNCTION_PHRASES, CATEGORY_PHRASES):
+        if phrase in table:
+            return table[phrase]
+    raise InstructionError(f"intent phrase {phrase!r} is not tagged; add it to FUNCTION_PHRASES or CATEGORY_PHRASES")
+
+
+def fits(phrase: str, spec: ObjectSpec) -> bool:
+    """Could a person asked for `phrase` reasonably bring this object? Yes if it serves every intent in it."""
+    return phrase_intents(phrase) <= set(spec.serves)
+
+
+def fitting_objects(phrase: str, specs: Sequence[ObjectSpec] = CATALOG) -> list[str]:
+    """Names of the objects a phrase fits (the whole catalogue by default): the table's cross-fits."""
+    return [s.name for s in specs if fits(phrase, s)]
+
+
 def _level3(t: int, objects: Sequence[SceneObject]) -> list[Expression]:
+    # Any tagged phrase the target fits may describe it, not only the ones written for it ("something for a
+    # light breakfast" names the apple when no yogurt, milk or juice is there), but only if it fits nothing else.
     spec = objects[t].spec
     others = [o.spec for i, o in enumerate(objects) if i != t]
-    out = [Expression(p, "function", (p,)) for p in spec.functions if not any(p in s.functions for s in others)]
-    for cats, phrases in CATEGORY_INTENTS:
-        if spec.category in cats and not any(s.category in cats for s in others):
-            out += [Expression(p, "category", tuple(sorted(cats))) for p in phrases]
+    out = []
+    for kind, table in (("function", FUNCTION_PHRASES), ("category", CATEGORY_PHRASES)):
+        for phrase, intents in table.items():
+            if fits(phrase, spec) and not any(fits(phrase, s) for s in others):
+                out.append(Expression(phrase, kind, tuple(sorted(intents))))
     return out
 
 
-def _extreme(values: dict[int, float], t: int, margin: float, ratio: bool = False) -> bool:
-    """Is object t's value above every other one's by `margin` (or by the factor `margin`)?"""
-    rest = [v for i, v in values.items() if i != t]
-    if not rest:
-        return False
-    top = max(rest)
-    return values[t] >= top * margin if ratio else values[t] - top >= margin
-
+# ----- level 4: what the object looks like ---------------------------------------------------------------------
 
 def _groups(t: int, objects: Sequence[SceneObject]) -> list[tuple[str, str | None, list[int], tuple[str, ...]]]:
-    """Sets a superlative can range over: the whole scene, or the target's colour / shape mates.
+    """Sets a comparison can range over: the whole scene, or the target's colour / shape mates.
     A colour or shape group is only useful when it has several members but is not the whole scene."""
     spec, n = objects[t].spec, len(objects)
     out = [("all", None, list(range(n)), ("object", "thing", "one"))]
@@ -384,52 +440,97 @@ def _groups(t: int, objects: Sequence[SceneObject]) -> list[tuple[str, str | Non
     return out
 
 
-def _attribute_exprs(t: int, objects: Sequence[SceneObject]) -> list[Expression]:
-    """Level-4 phrases from colour, shape and size (true wherever the target stands)."""
+def _intrinsic_exprs(t: int, objects: Sequence[SceneObject]) -> list[Expression]:
+    """Colour and shape phrases: true wherever the target stands, and needing no comparison of sizes."""
     spec = objects[t].spec
     others = [o.spec for i, o in enumerate(objects) if i != t]
+    c, shape = spec.color, spec.shape
     out: list[Expression] = []
-    # Catalogue phrases describe colour and shape; they are safe unless another object shares both.
-    if not any(s.color == spec.color and s.shape == spec.shape for s in others):
-        out += [Expression(p, "appearance", (p,)) for p in spec.appearance if not any(p in s.appearance for s in others)]
-    c = spec.color
+    colour_shape_unique = not any(s.color == c and s.shape == shape for s in others)
+    # Catalogue appearance phrases describe colour and shape; they are safe unless another object shares both.
+    if colour_shape_unique:
+        out += [Expression(p, "appearance", (p,)) for p in spec.appearance
+                if not any(p in s.appearance for s in others)]
     if not any(s.color == c for s in others):
         out += [Expression(f"the {c} {w}", "colour", (c,)) for w in ("object", "thing", "one")]
-    if not any(s.color == c and s.shape == spec.shape for s in others):
-        # "round" is an adjective and goes before the colour in English ("the round red object").
-        forms = (f"the round {c} object", f"the {c} sphere") if spec.shape == "sphere" else \
-            tuple(f"the {c} {w}" for w in _SHAPE_NOUNS[spec.shape])
-        out += [Expression(x, "colour_shape", (c, spec.shape)) for x in forms]
-    mates = [s for s in others if s.color == c]
-    if mates and all(abs(s.height - spec.height) >= SIZE_WORD_GAP and s.size != spec.size for s in mates):
-        size = "medium-sized" if spec.size == "medium" else spec.size
-        out += [Expression(f"the {size} {c} {w}", "colour_size", (c, spec.size)) for w in ("object", "one")]
-    if others and not any(s.shape == spec.shape for s in others):
-        out += [Expression(p, "shape", (spec.shape,)) for p in _ONLY_SHAPE[spec.shape]]
+    if colour_shape_unique:
+        out += [Expression(f.format(c=c), "colour_shape", (c, shape)) for f in _COLOUR_SHAPE[shape]]
+    word = _colour_size_word(spec, [s for s in others if s.color == c])
+    if word:
+        out += [Expression(f"the {word} {c} {w}", "colour_size", (c, word)) for w in ("object", "one")]
+    if others and not any(s.shape == shape for s in others):
+        out += [Expression(p, "shape", (shape,)) for p in _ONLY_SHAPE[shape]]
+    return out
 
-    measures = {"tall": lambda s: s.height, "short": lambda s: -s.height, "big": _volume,
-                "small": lambda s: 1.0 / _volume(s), "thin": lambda s: -s.width}
+
+def _colour_size_word(spec: ObjectSpec, mates: list[ObjectSpec]) -> str | None:
+    """"small" or "large" if that word is true of the target and clearly false of each same-coloured object.
+    "Medium-sized" is never used: among two objects it leaves a person wondering "medium compared to what?"."""
+    if not mates or spec.size == "medium":
+        return None
+    for m in mates:
+        if m.size == spec.size:
+            return None
+        lo, hi = (spec, m) if spec.size == "small" else (m, spec)
+        if hi.height < COLOUR_SIZE_RATIO * lo.height:
+            return None
+    return spec.size
+
+
+def _taller(a: ObjectSpec, b: ObjectSpec) -> bool:
+    return a.height >= HEIGHT_RATIO * b.height and a.height - b.height >= HEIGHT_MARGIN
+
+
+def _bigger(a: ObjectSpec, b: ObjectSpec) -> bool:
+    return _volume(a) >= VOLUME_RATIO * _volume(b) and a.height >= b.height
+
+
+def _thinner(a: ObjectSpec, b: ObjectSpec) -> bool:
+    return a.width <= b.width - WIDTH_MARGIN and _thickness(a) <= _thickness(b) - THICKNESS_MARGIN
+
+
+# attr -> "does a clearly have more of attr than b?"
+_BEATS = {"tall": _taller, "short": lambda a, b: _taller(b, a), "big": _bigger, "small": lambda a, b: _bigger(b, a),
+          "thin": _thinner}
+
+
+def _size_exprs(t: int, objects: Sequence[SceneObject]) -> list[Expression]:
+    """Comparatives and superlatives of size ("the taller red one"), and "the only tall/short object"."""
+    spec = objects[t].spec
+    out: list[Expression] = []
     for gkind, gval, members, nouns in _groups(t, objects):
-        if len(members) < 2:
+        rivals = [objects[i].spec for i in members if i != t]
+        if not rivals:
             continue
-        for attr, f in measures.items():
-            vals = {i: f(objects[i].spec) for i in members}
-            margin, ratio = ((VOLUME_RATIO, True) if attr in ("big", "small")
-                             else (WIDTH_MARGIN if attr == "thin" else HEIGHT_MARGIN, False))
-            if not _extreme(vals, t, margin, ratio):
+        for attr, beats in _BEATS.items():
+            if not all(beats(spec, r) for r in rivals):
                 continue
             adjs = _SIZE_WORDS[attr][0 if len(members) == 2 else 1]
             texts = [f"the {a} {n}" for a in adjs for n in nouns]
             if gkind == "all" and len(members) == 2:
                 texts += [f"the {a} of the two" for a in adjs]
             out += [Expression(x, "size", (attr, gkind, gval)) for x in texts]
-    if others:
-        h, rest = spec.height, [s.height for s in others]
-        if h >= ABS_HEIGHT_RATIO * max(rest):
+    rest = [o.spec.height for i, o in enumerate(objects) if i != t]
+    if rest:
+        if spec.height >= TALL_MIN and max(rest) <= NOT_TALL_MAX:
             out += [Expression(p, "size_abs", ("tall",)) for p in ("the tall one", "the only tall object")]
-        if h * ABS_HEIGHT_RATIO <= min(rest):
+        if spec.height < SHORT_MAX and min(rest) >= NOT_SHORT_MIN:
             out += [Expression(p, "size_abs", ("short",)) for p in ("the short one", "the only short object")]
     return out
+
+
+# ----- level 4: where the object is ----------------------------------------------------------------------------
+
+def _leads(values: dict[int, float], t: int, margin: float) -> bool:
+    """Is object t's value above every other one's by at least `margin`?"""
+    rest = [v for i, v in values.items() if i != t]
+    return bool(rest) and all(values[t] - v >= margin for v in rest)
+
+
+def _row_neighbour(middle: np.ndarray, other: np.ndarray) -> bool:
+    """Is `other` clearly beside `middle` (far enough sideways, not mostly in front or behind)?"""
+    dx, dy = np.abs(other - middle)
+    return dy >= MIDDLE_GAP and dx <= MIDDLE_ROW_SLOPE * dy
 
 
 def _spatial_exprs(t: int, objects: Sequence[SceneObject]) -> list[Expression]:
@@ -439,14 +540,15 @@ def _spatial_exprs(t: int, objects: Sequence[SceneObject]) -> list[Expression]:
             continue
         for side, u in _SIDES.items():
             vals = {i: float(_xy(objects[i]) @ u) for i in members}
-            if _extreme(vals, t, SUPERLATIVE_MARGIN):
+            if _leads(vals, t, SIDE_MARGIN):
                 forms = _SPATIAL_WORDS[side][0 if len(members) == 2 else 1]
                 out += [Expression(f.format(n=n), "spatial", (side, gkind, gval)) for f in forms for n in nouns]
     if len(objects) == 3:
-        ys = sorted((float(_xy(o)[1]), i) for i, o in enumerate(objects))
-        if ys[1][1] == t and ys[1][0] - ys[0][0] >= MIDDLE_MARGIN and ys[2][0] - ys[1][0] >= MIDDLE_MARGIN:
-            out += [Expression(p, "middle", ()) for p in ("the middle one of the three, left to right",
-                                                          "the object in the middle from left to right")]
+        # "The middle one" only for three objects in a row from left to right: in a column, or with two of
+        # them side by side, a person would not know which one is meant.
+        order = sorted(range(3), key=lambda i: float(_xy(objects[i])[1]))
+        if order[1] == t and all(_row_neighbour(_xy(objects[t]), _xy(objects[i])) for i in (order[0], order[2])):
+            out += [Expression(p, "middle", ()) for p in _MIDDLE_WORDS]
     return out
 
 
@@ -456,29 +558,34 @@ def _relation_holds(d: np.ndarray, u: np.ndarray, min_along: float, cone: float)
     return along > min_along and across <= cone * along
 
 
+def _relations_to(t: int, a: int, objects: Sequence[SceneObject]) -> list[str]:
+    """Relations (behind/front/left/right/near) that pick out object t, and only t, relative to anchor a."""
+    pa = _xy(objects[a])
+    rest = [i for i in range(len(objects)) if i not in (a, t)]
+    found = []
+    for rel, side in _REL_SIDE.items():
+        u = _SIDES[side]
+        # Strict for the target, loose for everyone else: nobody else may be even arguably there.
+        if _relation_holds(_xy(objects[t]) - pa, u, RELATION_MIN, RELATION_CONE) and not any(
+                _relation_holds(_xy(objects[i]) - pa, u, LOOSE_MIN, LOOSE_CONE) for i in rest):
+            found.append(rel)
+    if rest:
+        dist = {i: float(np.linalg.norm(_xy(objects[i]) - pa)) for i in range(len(objects)) if i != a}
+        second = min(dist[i] for i in rest)
+        if second >= NEAREST_RATIO * dist[t] and second - dist[t] >= NEAREST_GAP:
+            found.append("near")
+    return found
+
+
 def _relation_exprs(t: int, objects: Sequence[SceneObject], exclude_anchor: int | None) -> list[Expression]:
     out: list[Expression] = []
     for a, anchor in enumerate(objects):
         if a == t or a == exclude_anchor:
             continue
-        pa = _xy(anchor)
-        rest = [i for i in range(len(objects)) if i not in (a, t)]
-        found = []
-        for rel, side in _REL_SIDE.items():
-            u = _SIDES[side]
-            # Strict for the target, loose for everyone else: nobody else may be even arguably there.
-            if _relation_holds(_xy(objects[t]) - pa, u, RELATION_MIN, RELATION_CONE) and not any(
-                    _relation_holds(_xy(objects[i]) - pa, u, LOOSE_MIN, LOOSE_CONE) for i in rest):
-                found.append(rel)
-        dist = {i: float(np.linalg.norm(_xy(objects[i]) - pa)) for i in range(len(objects)) if i != a}
-        if rest:
-            second = min(dist[i] for i in rest)
-            if second >= NEAREST_RATIO * dist[t] and second - dist[t] >= NEAREST_GAP:
-                found.append("near")
+        found = _relations_to(t, a, objects)
         if not found:
             continue
-        # The anchor must itself be described without a relation, or phrases could nest without end.
-        anchor_texts = [e.text for e in _attribute_exprs(a, objects) + _spatial_exprs(a, objects)]
+        anchor_texts = [e.text for e in _intrinsic_exprs(a, objects)]
         for rel in found:
             out += [Expression(w.format(a=x), "relation", (rel, anchor.spec.name))
                     for w in _REL_WORDS[rel] for x in anchor_texts]
@@ -491,7 +598,7 @@ def describe(level: int, target: str, objects: Sequence[SceneObject], *, spatial
 
     spatial=False drops location-based phrases (used for `place`, whose target hangs in the gripper);
     exclude_anchor names an object that level-4 relations must not be anchored on (move_near's other object,
-    so "move the thing behind the red can near the red can" is never produced).
+    so "take the thing that is behind the red can and move it near the red can" is never produced).
     """
     level = _level(level)
     t = _index(objects, target)
@@ -500,7 +607,7 @@ def describe(level: int, target: str, objects: Sequence[SceneObject], *, spatial
     elif level == 3:
         out = _level3(t, objects)
     else:
-        out = _attribute_exprs(t, objects)
+        out = _intrinsic_exprs(t, objects) + _size_exprs(t, objects)
         if spatial:
             ex = _index(objects, exclude_anchor, "anchor") if exclude_anchor is not None else None
             out += _spatial_exprs(t, objects) + _relation_exprs(t, objects, ex)
@@ -520,10 +627,9 @@ def describe(level: int, target: str, objects: Sequence[SceneObject], *, spatial
 
 def referring_expressions(level: int, target: str, objects: Sequence[SceneObject]) -> list[str]:
     """Noun phrases that pick out exactly `target` (an object name) among `objects` at this level
-    (level 1/2: names and synonyms; 3: function/intent phrases, plus category intents like 'something to drink'
-    only when exactly one drink is present; 4: appearance, colour+shape, size superlatives, spatial
-    superlatives and relations to another object). Raise InstructionError if target is not in objects.
-    May return [] if none is unique."""
+    (level 1/2: names and synonyms; 3: intent phrases that fit the target and no other scene object;
+    4: appearance, colour+shape, size comparisons, location and relations to another object).
+    Raise InstructionError if target is not in objects. May return [] if none is unique."""
     return [e.text for e in describe(level, target, objects)]
 
 
@@ -555,10 +661,21 @@ def _finish(text: str, level: int) -> str:
     return text if level == 1 else text[:1].upper() + text[1:]
 
 
+def _phrasing(phrasing: str | None, split: str | None) -> str:
+    """The phrasing split, given as `phrasing` (positionally or by name) or by its older keyword `split`."""
+    if phrasing is not None and split is not None and phrasing != split:
+        raise InstructionError(f"phrasing={phrasing!r} and split={split!r} disagree; pass only phrasing")
+    value = phrasing if phrasing is not None else (split if split is not None else "train")
+    if value not in PHRASINGS:
+        raise InstructionError(f"phrasing split must be one of {PHRASINGS}, not {value!r}")
+    return value
+
+
 def make_instruction(level: int, skill: str, objects: Sequence[SceneObject], rng: np.random.Generator,
-                     split: str = "train", target: str | None = None, second: str | None = None,
-                     direction: str | None = None) -> str:
-    """One instruction. target: object name (None for door skills); second: object B for move_near;
+                     phrasing: str | None = None, target: str | None = None, second: str | None = None,
+                     direction: str | None = None, *, split: str | None = None) -> str:
+    """One instruction. phrasing: 'train' (default) or held-out 'test' templates (`split=` is the older name
+    and still accepted); target: object name (None for door skills); second: object B for move_near;
     direction: 'left'|'right' for push_aside (must appear in the text). Raises InstructionError with a
     clear message for: unknown skill/level (use check_skill/check_level), a target or second object not in
     `objects` (message names the missing object and lists the scene's objects), missing target/second/direction
@@ -568,14 +685,13 @@ def make_instruction(level: int, skill: str, objects: Sequence[SceneObject], rng
         skill = check_skill(skill)
     except ValueError as e:
         raise InstructionError(str(e)) from None
-    if split not in SPLITS:
-        raise InstructionError(f"split must be one of {SPLITS}, not {split!r}")
+    phrasing = _phrasing(phrasing, split)
     # Arguments a skill does not use are refused rather than ignored: they usually mean a mixed-up call.
     if second is not None and skill != "move_near":
         raise InstructionError(f"{skill!r} takes no second object (got {second!r}); only move_near does")
     if direction is not None and skill != "push_aside":
         raise InstructionError(f"{skill!r} takes no direction (got {direction!r}); only push_aside does")
-    template = _pick(rng, TEMPLATES[level][split][skill])
+    template = _pick(rng, TEMPLATES[level][phrasing][skill])
 
     if skill in DOOR_SKILLS:
         if target is not None:
@@ -605,7 +721,10 @@ def make_instruction(level: int, skill: str, objects: Sequence[SceneObject], rng
                                f"{_scene_list(objects)}")
     slots["t"] = _pick_expression(rng, exprs)
     if skill == "move_near":
-        b_exprs = [e for e in describe(level, second, objects, exclude_anchor=target) if e.text != slots["t"]]
+        # B's description must not begin with A's or the other way round: "something to drink" and "something
+        # to drink hot chocolate from" read as the same object until the last words.
+        b_exprs = [e for e in describe(level, second, objects, exclude_anchor=target)
+                   if not (e.text.startswith(slots["t"]) or slots["t"].startswith(e.text))]
         if not b_exprs:
             raise InstructionError(f"no level-{level} expression identifies the second object {second!r} "
                                    f"uniquely among: {_scene_list(objects)}")
@@ -613,6 +732,7 @@ def make_instruction(level: int, skill: str, objects: Sequence[SceneObject], rng
     return _finish(template.format(**slots), level)
 
 
-__all__ = ["InstructionError", "SceneObject", "Expression", "TEMPLATES", "SPLITS", "DIRECTIONS", "CATEGORY_INTENTS",
+__all__ = ["InstructionError", "SceneObject", "Expression", "TEMPLATES", "PHRASINGS", "SPLITS", "DIRECTIONS",
+           "INTENTS", "FUNCTION_PHRASES", "CATEGORY_PHRASES", "phrase_intents", "fits", "fitting_objects",
            "DOOR_NAMES", "door_phrases", "describe", "referring_expressions", "make_instruction", "template_counts",
-           "names_of", "mentions", "LEVELS", "SKILLS"]
+           "slot_is_closed", "names_of", "mentions", "LEVELS", "SKILLS"]

@@ -54,7 +54,6 @@ class Expert:
 
     # ------------------------------------------------------------------------------------- interface
     def reset(self) -> None:
-        task = self.env.task
         self.plan = list(self.env.plan)
         self.index = 0
         self._gen = self._controller(self.plan[0])
@@ -265,7 +264,6 @@ class Expert:
         yield from self._move_to(grip + [0, 0, 0.05], self._yaw(), OPEN, tol=0.015)
 
     def _close_to_push(self, prim: prims.Primitive):
-        spec, pos, _ = self._obj(prim.target)
         push = next(p for p in self.plan if p.name == "push")  # start behind, w.r.t. the push
         goal = progress.push_start(self.env, prim.target, push.direction, self.env.task.skill == "knock_over")
         yaw = float(np.arctan2(*self._push_dir(push)[1::-1]))  # the closed fingers' wide side faces the push

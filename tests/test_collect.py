@@ -15,7 +15,7 @@ from pathlib import Path
 import h5py
 import pytest
 
-from pivot_r import collect as col
+from pivot_r import collect as col, workpool
 from pivot_r.data import load_demo
 
 TINY = ["--levels", "1", "--skills", "pick", "--image-size", "32"]
@@ -148,7 +148,7 @@ def test_phrasing_and_control_rate_reach_env_and_file(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["p.hdf5"], "no lock or temp file left"
     # The rate is handed to the env each worker builds.
     col._init_worker({"image_size": 32, "phrasing": "test", "control_hz": 20.0, "noise": 0.0,
-                      "variation": "seen"}, is_subprocess=False)
+                      "variation": "seen"})
     try:
         assert col._ENV.unwrapped.cfg.control_hz == 20.0 and col._ENV.unwrapped.cfg.phrasing == "test"
     finally:
@@ -173,7 +173,7 @@ def test_no_successful_episode_means_no_file_and_exit_1(tmp_path, capsys, monkey
 def test_a_killed_worker_is_retried_and_the_demos_are_unchanged(tmp_path):
     out, marker = tmp_path / "retried.hdf5", tmp_path / "killed-once"
     res = _cli(*TINY, "--episodes-per-task", "2", "--workers", "2", "--valid-fraction", "0", "--out", str(out),
-               env={col.KILL_EPISODE_ENV: "1", col.KILL_MARKER_ENV: str(marker)}, timeout=300)
+               env={workpool.KILL_EPISODE_ENV: "1", workpool.KILL_MARKER_ENV: str(marker)}, timeout=300)
     assert res.returncode == 0, res.stderr[-3000:]
     assert marker.exists(), "the test hook never fired"
     assert "died, signal SIGKILL" in res.stderr and "retrying it once in a fresh worker" in res.stderr
@@ -194,7 +194,7 @@ def test_a_worker_that_dies_twice_fails_the_run_and_writes_nothing(tmp_path):
     out = tmp_path / "dead.hdf5"
     t0 = time.time()
     res = _cli(*TINY, "--episodes-per-task", "2", "--workers", "2", "--out", str(out),
-               env={col.KILL_EPISODE_ENV: "1"}, timeout=180)  # a hang would raise TimeoutExpired
+               env={workpool.KILL_EPISODE_ENV: "1"}, timeout=180)  # a hang would raise TimeoutExpired
     assert res.returncode == 1, res.stderr[-3000:]
     job = col.make_jobs([1], ["pick"], 2, seed=0)[1]
     assert (f"a worker died twice on episode (level=1, skill=pick, episode=1, seed={job.seed})" in res.stderr), \

@@ -36,7 +36,7 @@ def test_expert_succeeds_at_both_rates(two_rates):
 
 
 def test_same_durations_and_primitives_at_both_rates(two_rates):
-    (s10, p10), (s30, p30) = two_rates[10], two_rates[30]
+    p10, p30 = two_rates[10][1], two_rates[30][1]
     d10, d30 = _by_seed(p10), _by_seed(p30)
     common = sorted(set(d10) & set(d30))
     assert len(common) >= 0.9 * len(d10)

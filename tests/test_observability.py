@@ -47,6 +47,20 @@ def test_changing_light_changes_the_image(env224):
     assert light["seen_spread"] > 0.02, "seen episodes differ in light as their tasks say"
 
 
+def test_seen_episodes_are_lit_as_their_task_says(env224):
+    """The same scene under a dimmer and a brighter key light (a task's light parameters) looks dimmer and brighter."""
+    from dataclasses import replace
+
+    env224.reset(seed=4, options={"skill": "pick", "level": 2})
+    task = env224.task
+    means = []
+    for intensity in (0.3, 0.45):
+        _, info = env224.reset(options={"task": replace(task, light=(intensity, *task.light[1:]))})
+        assert info["light"][0] == pytest.approx(intensity)
+        means.append(env224.render_camera().astype(float).mean())
+    assert means[1] > 1.08 * means[0], means
+
+
 def test_key_light_matters(env224):
     """Turning the key light off must darken the table: the image depends on the light we vary."""
     env224.reset(seed=0, options={"skill": "pick", "level": 1})

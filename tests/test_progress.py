@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import numpy as np
-import pytest
 
 from pivot_r.expert import Expert
 from pivot_r.sim.skills import SKILLS

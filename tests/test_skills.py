@@ -41,7 +41,7 @@ def test_pushing_the_wrong_way_is_not_push_aside(fast_env):
     wrong = "right" if env.task.direction == "left" else "left"
     m = env.measure()
     m.target.pos = m.target.start + np.array([0, 0.12 if wrong == "left" else -0.12, 0])
-    from pivot_r.sim.tasks import success
+    from pivot_r.sim.skills import success
     assert not success("push_aside", m)
     m.direction = wrong
     assert success("push_aside", m)

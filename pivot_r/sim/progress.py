@@ -57,8 +57,6 @@ def push_start(env, name: str, direction: str, knock: bool) -> np.ndarray:
 def _behind(env, name: str, direction: str, knock: bool) -> bool:
     """The hand is behind the object, ready to push it or pushing it: in line with it, between its start
     position behind the object and touching it, at the push height (a knock's hand rises as it tips)."""
-    spec = objs.get(name)
-    pos, _ = env.object_pose(name)
     d = PUSH_DIRECTIONS[direction]
     rel = env.grip_pos() - push_start(env, name, direction, knock)
     along, across = float(rel[:2] @ d), float(abs(rel[0] * d[1] - rel[1] * d[0]))

@@ -16,8 +16,7 @@ from . import instructions as instr
 from . import objects as objs
 from . import scene
 from . import skills
-from .skills import (DOOR_SKILLS, X_RANGE, Y_RANGE, Measurement, ObjectState, check_level, check_skill,  # noqa: F401
-                     eligible_targets, success)
+from .skills import DOOR_SKILLS, X_RANGE, Y_RANGE, check_level, check_skill, eligible_targets
 
 GRIPPER_CLEARANCE = 0.075  # free gap between objects so open fingers fit between them
 DOOR_SWING_RADIUS = scene.DOOR_WIDTH + 0.08

@@ -20,8 +20,10 @@ from .skills import DOOR_CLOSED_DEG, DOOR_OPEN_DEG, FALLEN_DEG, LIFT_M, NEAR_M, 
 
 AT_GRASP_M = 0.012      # close to (grasp): fingertip pads this close to where a grasp holds the object
 AT_HANDLE_M = 0.010     # close to (door handle): one finger must go between the post and the panel
-BEHIND_M = 0.025        # close to (push): hand this close to its line behind the object ...
-PUSH_STANDOFF_M = 0.045  # ... which starts this far behind the object's side
+BEHIND_M = 0.025        # close to (push): the hand between its start behind the object and the object ...
+IN_LINE_M = 0.008       # ... and this close to the object's centre line and the push height (a glue stick is
+                        # 2.8 cm wide; pushed higher, a tall thin object spins away instead of sliding)
+PUSH_STANDOFF_M = 0.045  # the start is this far behind the object's side
 CARRY_LIFT_M = 0.07     # move up (carry): the held object is this far off the table ...
 CARRY_CLEAR_M = 0.03    # ... and its bottom this far above every other object's top
 OPEN_FINGERS = 0.8      # released: fingers at least this open (fraction of full opening)
@@ -61,8 +63,8 @@ def _behind(env, name: str, direction: str, knock: bool) -> bool:
     rel = env.grip_pos() - push_start(env, name, direction, knock)
     along, across = float(rel[:2] @ d), float(abs(rel[0] * d[1] - rel[1] * d[0]))
     rise = 0.3 * max(along, 0.0) if knock else 0.0  # the knocking hand follows the tipping top up
-    return bool(-BEHIND_M < along < PUSH_STANDOFF_M + BEHIND_M and across < BEHIND_M
-                and -BEHIND_M < rel[2] < BEHIND_M + rise)
+    return bool(-IN_LINE_M < along < PUSH_STANDOFF_M + BEHIND_M and across < IN_LINE_M
+                and -IN_LINE_M < rel[2] < IN_LINE_M + rise)
 
 
 def completed(env, plan: list, i: int) -> bool:

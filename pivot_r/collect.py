@@ -356,7 +356,12 @@ def format_summary(summary: dict) -> str:
     return "\n".join(lines)
 
 
+_INTERRUPTED = False
+
+
 def _interrupt(signum, frame):
+    global _INTERRUPTED
+    _INTERRUPTED = True  # remembered: a library may turn the KeyboardInterrupt into an error of its own
     raise KeyboardInterrupt
 
 
@@ -398,12 +403,14 @@ def main(argv=None) -> int:
         summary = collect(args.levels, skills, args.episodes_per_task, args.seed, args.out, args.workers,
                           args.image_size, args.variation, args.phrasing, args.noise, args.valid_fraction,
                           control_hz=args.control_hz)
-    except KeyboardInterrupt:
-        print("interrupted: no dataset was written", file=sys.stderr)
-        return 130
-    except CollectError as e:
-        print(f"collect: {e}", file=sys.stderr)
-        return 1
+    except BaseException as e:  # collect() has cleaned up (no file, no worker) whatever ended it
+        if _INTERRUPTED or isinstance(e, KeyboardInterrupt):
+            print("interrupted: no dataset was written", file=sys.stderr)
+            return 130
+        if isinstance(e, CollectError):
+            print(f"collect: {e}", file=sys.stderr)
+            return 1
+        raise
     if args.summary_json:
         Path(args.summary_json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.summary_json).write_text(json.dumps(summary, indent=2) + "\n")

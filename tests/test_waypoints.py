@@ -59,3 +59,50 @@ def test_bad_inputs_raise():
         wp.label("midpoint", primitive, state)
     with pytest.raises(ValueError, match="frames"):
         wp.label("pac", primitive, state[:-1])
+
+
+def resample(state: np.ndarray, factor: int) -> np.ndarray:
+    """The same motion observed `factor` times as often (linear interpolation between frames)."""
+    T = len(state) - 1
+    fine = np.linspace(0, T, T * factor + 1)
+    return np.stack([np.interp(fine, np.arange(T + 1), state[:, j]) for j in range(state.shape[1])], axis=1)
+
+
+def test_thresholds_are_per_second_not_per_step():
+    # a hand that moves at 0.1 m/s for 1 s, stops for 1 s, then the gripper closes at 0.3 /s for 1 s
+    dt10 = 0.1
+    pos = np.concatenate([np.linspace(0, 0.1, 11), np.full(10, 0.1), np.full(10, 0.1)])
+    grip = np.concatenate([np.ones(21), np.linspace(1.0, 0.7, 11)[1:]])
+    state10 = np.zeros((31, 7))
+    state10[:, 0], state10[:, 6] = pos, grip
+    state30 = resample(state10, 3)
+    rest10, rest30 = wp.rsc_frames(state10, dt10), wp.rsc_frames(state30, dt10 / 3)
+    # the same instants in seconds: at rest at 1.1 s (first still step ends), gripper starts at 2.1 s
+    assert np.allclose(rest10 * dt10, rest30 * dt10 / 3, atol=dt10)
+    assert len(rest10) == len(rest30) == 3, (rest10, rest30)
+    # per-step thresholds would call the 30 Hz hand (3.3 mm/step < 5 mm/step) at rest from the start
+    legacy = wp.WaypointThresholds(rest_speed=0.005 / dt10, gripper_rate=0.01 / dt10)
+    assert wp.rsc_frames(state30, dt10 / 3, legacy).tolist() == rest30.tolist()
+    assert wp.rsc_frames(state30, dt10, legacy).tolist() != rest30.tolist()  # wrong dt -> wrong frames
+
+
+def test_interval_is_half_a_second():
+    T = 40
+    primitive, state = np.zeros(T, int), np.zeros((T + 1, 7))
+    assert wp.label("interval", primitive, state, dt=0.1)[0] == 5
+    assert wp.label("interval", primitive, state, dt=1 / 30)[0] == 15
+    assert wp.label("interval", primitive, state, dt=2.0)[0] == 1  # never the current frame
+
+
+def test_thresholds_round_trip_and_validate():
+    th = wp.WaypointThresholds(rest_speed=0.04)
+    assert wp.WaypointThresholds.from_json(th.to_json(1 / 30)) == (th, 1 / 30)
+    for bad in ("{", '{"rest_speed": 0.05}', '["dt"]', '{"dt": 0.1, "colour": 1}', '{"dt": -1}'):
+        with pytest.raises(ValueError):
+            wp.WaypointThresholds.from_json(bad)
+    with pytest.raises(ValueError, match="positive"):
+        wp.WaypointThresholds(gripper_rate=0.0)
+    with pytest.raises(ValueError, match="dt"):
+        wp.label("pac", *trajectory(), dt=0)
+    with pytest.raises(ValueError, match="dt"):
+        wp.rsc_frames(trajectory()[1], dt=float("nan"))

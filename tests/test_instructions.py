@@ -179,7 +179,7 @@ def test_intent_table_is_consistent():
     served = {i for o in O.CATALOG for i in o.serves}
     assert used <= served, used - served
     assert vocab == used | served, vocab - (used | served)
-    with pytest.raises(I.InstructionError, match="not tagged"):
+    with pytest.raises(ValueError, match="not tagged"):
         I.phrase_intents("something nobody wrote down")
 
 

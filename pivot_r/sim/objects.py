@@ -26,8 +26,8 @@ class ObjectSpec:
     appearance: tuple[str, ...]  # level-4 appearance phrases ("the white carton")
     synonyms: tuple[str, ...] = ()  # other nouns for level 2 ("soda can")
     handle: bool = False      # coffee mug: a handle box on the side (visual + collision)
-    # Level-3 intents this object can serve (vocabulary: instructions.INTENTS). An intent phrase fits the
-    # object when the object serves every intent the phrase expresses (instructions.FUNCTION_PHRASES).
+    # Level-3 intents this object can serve (vocabulary: intents.INTENTS). An intent phrase fits the
+    # object when the object serves every intent the phrase expresses (intents.FUNCTION_PHRASES).
     serves: tuple[str, ...] = ()
 
     @property

@@ -45,6 +45,9 @@ def test_changing_light_changes_the_image(env224):
     light = ob.measure_light(env224, seeds=range(3), steps=60)
     assert light["min_swing"] >= 0.25, light["changing_light"]
     assert light["seen_spread"] > 0.02, "seen episodes differ in light as their tasks say"
+    # the lit side of the target moves under changing light, and stays put under a fixed one
+    assert min(r["lit_side_moves_px"] for r in light["changing_light"]) > 0.1  # px of a 112-px image
+    assert max(r["lit_side_moves_px"] for r in light["seen"]) < 0.1
 
 
 def test_seen_episodes_are_lit_as_their_task_says(env224):

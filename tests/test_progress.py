@@ -60,3 +60,11 @@ def test_dropping_the_object_mid_lift_steps_progress_back(fast_env):
         *_, info = env.step(np.array([0, 0, 0, 0, 0, 0, -1.0]))
     assert info["primitive_index"] < 2, "a dropped object has to be grasped again"
     assert not env.touching_gripper(env.task.target)
+
+
+def test_progress_reaches_the_last_primitive_when_the_skill_succeeds(fast_env):
+    """On the success frame, progress says 'release' for place and move_near (not back to 'close to')."""
+    for skill in ("place", "move_near"):
+        labels, reported, info = _rollout(fast_env, 21, skill)
+        assert info["success"], skill
+        assert info["primitive_index"] == len(info["plan"]) - 1, (skill, info["primitive"])

@@ -26,9 +26,10 @@ WORKSPACE_LOW = np.array([0.15, -0.38, 0.005])  # x from 0.15: the retracted hom
 WORKSPACE_HIGH = np.array([0.80, 0.38, 0.55])
 HOME_POS = np.array([0.22, 0.0, 0.30])  # retracted: the arm starts (mostly) out of the policy view
 FINGER_OPEN = 0.04
-# `changing_light`: the key light's intensity swings by +-60 % (period ~6 s) while its azimuth turns
-# 0.5 rad/s, so the image's mean brightness changes by more than a quarter within a typical episode.
-LIGHT_SWING, LIGHT_RATE, LIGHT_TURN_RATE = 0.6, 1.0, 0.5
+# `changing_light`: the key light's intensity swings by +-60 % (period ~6 s), its azimuth turns 0.5 rad/s and
+# it sinks by up to 0.8 rad, so the image's mean brightness changes by more than a quarter within a typical
+# episode and the lit side of every object moves.
+LIGHT_SWING, LIGHT_RATE, LIGHT_TURN_RATE, LIGHT_DIP = 0.6, 1.0, 0.5, 0.8
 
 
 @dataclass(frozen=True)
@@ -216,6 +217,7 @@ class MiniWaveEnv(gymnasium.Env):
         if self.task.changing_light:  # brightness and direction drift within one episode (t in seconds)
             intensity = intensity * (1.0 + LIGHT_SWING * np.sin(LIGHT_RATE * t))
             az = az + LIGHT_TURN_RATE * t
+            el = el - LIGHT_DIP * (1.0 - np.cos(LIGHT_RATE * t)) / 2  # and sinks: side faces light and darken
         self._apply_light(intensity, (np.cos(az) * np.cos(el), np.sin(az) * np.cos(el), -np.sin(el)))
 
     def _apply_light(self, intensity: float, direction) -> None:

@@ -149,22 +149,40 @@ def measure_colours(env, variations=("seen", "unseen_table", "changing_light"), 
 
 
 # -------------------------------------------------------------------------------------------------- light
+def lit_side(rgb: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """Where on an object the light falls: the brightness-weighted centre of its pixels minus their plain
+    centre, in pixels (column, row). It moves when the light's direction moves."""
+    rows, cols = np.nonzero(mask)
+    value = rgb[rows, cols].astype(float).mean(axis=1)
+    centre = np.array([cols.mean(), rows.mean()])
+    return np.array([cols @ value, rows @ value]) / max(value.sum(), 1e-9) - centre
+
+
 def measure_light(env, seeds=range(5), steps: int = 60) -> dict:
-    """Mean image brightness over an idle episode under `changing_light`, and across `seen` resets."""
-    changing = []
-    for seed in seeds:
-        env.reset(seed=seed, options={"skill": "pick", "level": 2, "variation": "changing_light"})
-        means = [float(env.render_camera().mean())]
-        for _ in range(steps):
-            obs, *_ = env.step(np.zeros(7, np.float32))
-            means.append(float(obs["rgb"].mean()))
-        changing.append({"seed": seed, "min": min(means), "max": max(means),
-                         "swing": (max(means) - min(means)) / max(means)})
-    seen = []
-    for seed in seeds:
-        env.reset(seed=seed, options={"skill": "pick", "level": 2, "variation": "seen"})
-        seen.append(float(env.render_camera().mean()))
-    return {"changing_light": changing, "min_swing": min(c["swing"] for c in changing),
+    """Over an idle episode: the image's mean brightness, and how far the lit side of the target moves (px),
+    under `changing_light` and under `seen`; and the brightness of `seen` episodes across resets."""
+    seg = Segmenter(env)
+    episodes = {"changing_light": [], "seen": []}
+    try:
+        for variation, rows in episodes.items():
+            for seed in seeds:
+                env.reset(seed=seed, options={"skill": "pick", "level": 2, "variation": variation})
+                geoms = object_geoms(env, env.task.target)
+                means, sides = [], []
+                for t in range(steps + 1):
+                    rgb = env.render_camera() if t == 0 else env.step(np.zeros(7, np.float32))[0]["rgb"]
+                    means.append(float(rgb.mean()))
+                    mask = interior(np.isin(seg.geom_ids(), geoms))
+                    if mask.sum() > 20:
+                        sides.append(lit_side(rgb, mask))
+                moved = np.linalg.norm(np.array(sides) - sides[0], axis=1).max() if sides else 0.0
+                rows.append({"seed": seed, "min": min(means), "max": max(means),
+                             "swing": (max(means) - min(means)) / max(means), "lit_side_moves_px": float(moved)})
+    finally:
+        seg.close()
+    seen = [r["max"] for r in episodes["seen"]]  # an idle seen episode keeps its light: max = its brightness
+    return {"changing_light": episodes["changing_light"], "seen": episodes["seen"],
+            "min_swing": min(r["swing"] for r in episodes["changing_light"]),
             "seen_brightness": seen, "seen_spread": (max(seen) - min(seen)) / max(seen)}
 
 
@@ -225,8 +243,11 @@ def main(argv=None) -> int:
     for name, c in colours.items():
         words = sorted({r["word"] for r in c["renders"]})
         print(f"{name:13s} {c['colour']:7s} rendered as {','.join(words):16s} {c['agree']}/{c['n']}")
-    swings = [round(100 * c["swing"], 1) for c in light["changing_light"]]
-    print(f"changing_light brightness swing per episode (%): {swings}; seen spread {100 * light['seen_spread']:.1f} %")
+    for variation in ("changing_light", "seen"):
+        rows = light[variation]
+        print(f"{variation:14s} brightness swing within an episode (%): {[round(100 * r['swing'], 1) for r in rows]}; "
+              f"lit side of the target moves (px): {[round(r['lit_side_moves_px'], 1) for r in rows]}")
+    print(f"seen episodes differ in brightness by {100 * light['seen_spread']:.1f} % across resets")
     for skill, o in occlusion.items():
         print(f"{skill:11s} target visible >= 30 % in {100 * o['share_of_frames_ok']:5.1f} % of {o['frames']} frames "
               f"(median {100 * o['median_visible']:.0f} %, min {100 * o['min_visible']:.0f} %)")

@@ -26,7 +26,6 @@ IN_LINE_M = 0.008       # ... and this close to the object's centre line and the
 PUSH_STANDOFF_M = 0.045  # the start is this far behind the object's side
 CARRY_LIFT_M = 0.07     # move up (carry): the held object is this far off the table ...
 CARRY_CLEAR_M = 0.03    # ... and its bottom this far above every other object's top
-OPEN_FINGERS = 0.8      # released: fingers at least this open (fraction of full opening)
 
 
 def _grasp_point(env, name: str) -> np.ndarray:
@@ -36,12 +35,14 @@ def _grasp_point(env, name: str) -> np.ndarray:
 
 
 def _held(env, name: str) -> bool:
-    """Fingers closed on the object: both fingers touch it, and the gripper is commanded shut."""
-    return env.gripper_cmd > 0 and env.fingers_touching(name) == 2
+    """The object is pinched between both fingers (still so while they begin to open: not yet released)."""
+    return env.fingers_touching(name) == 2
 
 
 def _let_go(env, name: str) -> bool:
-    return not env.touching_gripper(name) and env.state()[6] > OPEN_FINGERS
+    """Released: the gripper is commanded open and no finger touches the object any more. (The success checks
+    ask no more of a release, so progress reaches the last primitive on the frame the skill succeeds.)"""
+    return env.gripper_cmd < 0 and not env.touching_gripper(name)
 
 
 def push_start(env, name: str, direction: str, knock: bool) -> np.ndarray:
@@ -100,7 +101,7 @@ def completed(env, plan: list, i: int) -> bool:
         if p.target == "door handle":
             door_done = (m.door_angle_deg > DOOR_OPEN_DEG if task.skill == "open_door"
                          else m.door_angle_deg < DOOR_CLOSED_DEG)
-            return door_done and not env.touching_handle() and env.state()[6] > OPEN_FINGERS
+            return door_done and env.gripper_cmd < 0 and not env.touching_handle()
         placed = m.target.on_table and (task.skill != "move_near" or
                                         bool(np.linalg.norm((m.target.pos - m.second.pos)[:2]) < NEAR_M))
         return bool(placed and _let_go(env, p.target))

@@ -39,10 +39,12 @@ N_TRAIN_TABLES = 3
 
 # Lighting. The key light carries most of the light, so changing it changes the image (its intensity is
 # the task's, see Task.light); headlight and fill only keep shadowed faces from going black. Their sum at the
-# brightest key light stays below 1, so no colour channel clips and an orange bottle stays orange.
-HEADLIGHT_AMBIENT = 0.20
-HEADLIGHT_DIFFUSE = 0.20
-FILL_DIFFUSE = 0.10
+# brightest key light (0.45 x 1.6 under changing light) stays below 1, so no colour channel clips and an orange
+# bottle stays orange. No shadows (the software renderer's shadow maps show acne) and no reflections (they
+# mirrored the arm into the table and cost half the render time).
+HEADLIGHT_AMBIENT = 0.15
+HEADLIGHT_DIFFUSE = 0.15
+FILL_DIFFUSE = 0.08
 
 # Cabinet: its front face (the closed door) is the plane x = CAB_FRONT_X; the hinge is the door's
 # right edge seen from the camera, so the opening door swings toward the robot on the right side.
@@ -56,7 +58,7 @@ HANDLE_TOP = 0.22
 
 
 # The policy camera stands at the robot's front left, above the table's left edge, and looks down at the
-# workspace at about 55 degrees. Chosen by measurement (`python -m pivot_r.sim.observability`): a camera
+# workspace at about 60 degrees. Chosen by measurement (`python -m pivot_r.sim.observability`): a camera
 # looking straight down, or from behind the robot, sees the hand instead of the object it grasps; a camera
 # across the table (in front of the robot) sees the cabinet's back instead of its door. From here the fingers
 # of a top-down grasp stand beside the object, not in front of it, and the door's face is in view.
@@ -183,7 +185,7 @@ def build_mjcf(cfg: SceneConfig = SceneConfig()) -> str:
     table_assets = "\n".join(
         f'<texture name="tex_table{i}" type="2d" builtin="{b}" rgb1="{" ".join(map(str, c1))}" '
         f'rgb2="{" ".join(map(str, c2))}" width="256" height="256" mark="none"/>'
-        f'<material name="table{i}" texture="tex_table{i}" texrepeat="6 6" reflectance="0.05"/>'
+        f'<material name="table{i}" texture="tex_table{i}" texrepeat="6 6"/>'
         for i, (_, c1, c2, b) in enumerate(TABLES)
     )
     object_bodies = "\n".join(_object_body(s, i) for i, s in enumerate(objs.CATALOG))

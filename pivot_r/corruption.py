@@ -122,9 +122,7 @@ def _h5(edit: Callable[[h5py.File], None], resign: bool = False):
         with h5py.File(p, "a") as f:
             edit(f)
             if resign:
-                for name in f["data"]:
-                    data._sign_demo(f["data"][name])
-                data._sign_file(f)
+                data.resign(f)
     return damage
 
 

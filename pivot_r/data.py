@@ -180,6 +180,14 @@ def _sign_file(f: h5py.File) -> None:
     _set_attr(f, "file_sha256", _digest(_attrs(f.filename, f), masks))
 
 
+def resign(f: h5py.File) -> None:
+    """Recompute every digest of a file opened for writing, after an edit: what a buggy writer would leave.
+    The corruption campaign and the tests use it, so that only the format rules can catch their damage."""
+    for name in f["data"]:
+        _sign_demo(f["data"][name])
+    _sign_file(f)
+
+
 def _check_demo_to_write(demo: Demo, image_size: int, nq: int | None) -> None:
     """Refuse a malformed demo at collection time, where the bug is, rather than in training."""
     T = demo.length

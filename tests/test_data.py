@@ -63,9 +63,7 @@ def tampered(src: Path, dst: Path, edit, resign: bool = True) -> Path:
     with h5py.File(dst, "a") as f:
         edit(f)
         if resign:
-            for name in f["data"]:
-                data._sign_demo(f["data"][name])
-            data._sign_file(f)
+            data.resign(f)
     return dst
 
 

@@ -7,7 +7,9 @@ pose into joint targets for the Panda's position servos. The target is clamped t
 centimetres of the measured pose, so pushing against the table cannot wind it up.
 Observation: {"rgb": policy-camera image uint8 HxWx3, "state": float32[7]} with state
 S = (x, y, z, roll, pitch, yaw, gripper opening in [0, 1]) of the grip site (angles relative to the
-top-down grasp orientation). Control runs at `control_hz` (dt = timestep * frame_skip).
+top-down grasp orientation). Control runs at `control_hz` (dt = 1 / control_hz = physics timestep x
+frame_skip); every speed and limit is in seconds and metres. `info` reports, besides the task and its success,
+the current primitive of the skill's plan from simulator progress checks (`progress.py`), whoever acts.
 """
 from __future__ import annotations
 

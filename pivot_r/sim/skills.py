@@ -344,7 +344,7 @@ REGISTRY: tuple[Skill, ...] = (
               },
           }),
     Skill("push_aside", "push the target object to the left or right", "the object moves at least 10 cm that way",
-          lambda t, b, d: [P("close to", t), P("push", t, d)], lambda m: pushed(m, m.direction) >= PUSH_M, 11.5,
+          lambda t, b, d: [P("close to", t), P("push", t, d)], lambda m: pushed(m, m.direction) >= PUSH_M, 13.0,
           eligible=lambda spec: not spec.rolls, target_region=_push_aside_region, needs_direction=True,
           push_direction=lambda d: d, corridor=0.16,
           templates={

@@ -13,6 +13,7 @@ the current primitive of the skill's plan from simulator progress checks (`progr
 """
 from __future__ import annotations
 
+import numbers
 from dataclasses import dataclass, field, replace
 
 import gymnasium
@@ -52,14 +53,14 @@ class EnvConfig:
     def __post_init__(self):
         for name in ("control_hz", "timestep", "max_speed", "max_turn_rate"):
             v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and np.isfinite(v) and v > 0):
+            if not (isinstance(v, numbers.Real) and np.isfinite(v) and v > 0):
                 raise ValueError(f"EnvConfig.{name} must be a finite number > 0, not {v!r}")
         if self.control_hz * self.timestep > 1.0:
             raise ValueError(f"control_hz={self.control_hz} is faster than the physics ({1 / self.timestep:g} Hz "
                              f"at timestep={self.timestep}); use a smaller timestep")
         if self.phrasing not in ("train", "test"):
             raise ValueError(f"phrasing must be 'train' or 'test', not {self.phrasing!r}")
-        if not (isinstance(self.image_size, int) and 16 <= self.image_size <= 1024):
+        if not (isinstance(self.image_size, numbers.Integral) and 16 <= self.image_size <= 1024):
             raise ValueError(f"image_size must be an int in [16, 1024], not {self.image_size!r}")
 
     @property

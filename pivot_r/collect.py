@@ -32,16 +32,9 @@ from tqdm import tqdm
 
 from .sim.skills import LEVELS, SKILLS, check_level, check_skill
 from .sim.tasks import get_variation
-from .workpool import OrderedPool, PoolError
+from .workpool import OrderedPool, PoolError, say as _say
 
-PHRASINGS = ("train", "test")        # instruction phrasings: the training templates or the held-out ones
-IMAGE_SIZES = (16, 1024)             # smallest and largest policy image side we accept, in pixels
 OUT_SUFFIXES = (".hdf5", ".h5")
-
-
-def _say(message: str) -> None:
-    """A note on stderr that does not garble the progress bar."""
-    tqdm.write(f"collect: {message}", file=sys.stderr)
 
 
 class CollectError(PoolError):
@@ -126,12 +119,14 @@ def check_arguments(levels, skills, episodes: int, variation: str, *, workers: i
         raise ValueError(f"--noise must be >= 0 (a standard deviation), not {noise}")
     if not 0.0 <= _finite("--valid-fraction", valid_fraction) < 1.0:
         raise ValueError(f"--valid-fraction must be in [0, 1), not {valid_fraction}")
-    if int(image_size) != image_size or not IMAGE_SIZES[0] <= image_size <= IMAGE_SIZES[1]:
-        raise ValueError(f"--image-size must be an integer in [{IMAGE_SIZES[0]}, {IMAGE_SIZES[1]}], not {image_size}")
-    if _finite("--control-hz", control_hz) <= 0:
-        raise ValueError(f"--control-hz must be > 0, not {control_hz}")
-    if phrasing not in PHRASINGS:
-        raise ValueError(f"--phrasing must be one of {', '.join(PHRASINGS)}, not {phrasing!r}")
+    from .sim.env import EnvConfig
+
+    for flag, name, value in (("--image-size", "image_size", image_size), ("--control-hz", "control_hz", control_hz),
+                              ("--phrasing", "phrasing", phrasing)):
+        try:  # the env's own rules, one option at a time so the message names it
+            EnvConfig(**{name: value})
+        except (TypeError, ValueError) as e:
+            raise ValueError(f"{flag}: {e}") from None
     if out is not None:
         check_out(out)
     return levels, skills
@@ -374,10 +369,10 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--workers", type=int, default=1, help="worker processes (capped at the jobs and the cores)")
     p.add_argument("--out", required=True, help="the dataset file to write (.hdf5 or .h5)")
-    p.add_argument("--image-size", type=int, default=224, help=f"policy image side, {IMAGE_SIZES[0]}..{IMAGE_SIZES[1]}")
+    p.add_argument("--image-size", type=int, default=224, help="policy image side, 16..1024 px")
     p.add_argument("--control-hz", type=float, default=10.0, help="policy (action) rate of the env")
     p.add_argument("--variation", default="seen")
-    p.add_argument("--phrasing", default="train", choices=PHRASINGS,
+    p.add_argument("--phrasing", default="train", choices=("train", "test"),
                    help="instruction phrasings: the training templates or the held-out test ones")
     p.add_argument("--noise", type=float, default=0.0, help="std of action noise the expert executes (>= 0)")
     p.add_argument("--valid-fraction", type=float, default=0.1, help="share of demos in the valid mask, [0, 1)")
@@ -407,7 +402,7 @@ def main(argv=None) -> int:
         if _INTERRUPTED or isinstance(e, KeyboardInterrupt):
             print("interrupted: no dataset was written", file=sys.stderr)
             return 130
-        if isinstance(e, CollectError):
+        if isinstance(e, PoolError):  # CollectError, or a worker that died twice
             print(f"collect: {e}", file=sys.stderr)
             return 1
         raise

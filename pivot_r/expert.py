@@ -22,7 +22,7 @@ import numpy as np
 
 from . import primitives as prims
 from .data import Demo
-from .sim import grasp, ik, objects as objs, progress, scene
+from .sim import grasp, ik, objects as objs, progress, scene, skills
 from .sim.env import MiniWaveEnv
 
 OPEN, CLOSED = -1.0, 1.0
@@ -158,9 +158,9 @@ class Expert:
     def _tallest(self, exclude: tuple[str, ...] = ()) -> float:
         return self.env.tallest_top(exclude)
 
-    def _push_dir(self, prim: prims.Primitive) -> np.ndarray:
-        return {"front": np.array([1.0, 0, 0]), "back": np.array([-1.0, 0, 0]),
-                "left": np.array([0, 1.0, 0]), "right": np.array([0, -1.0, 0])}[prim.direction]
+    @staticmethod
+    def _push_dir(prim: prims.Primitive) -> np.ndarray:
+        return skills.PUSH_DIRECTIONS[prim.direction]
 
     def _handle_at(self, angle: float) -> np.ndarray:
         hx, hy = scene.HANDLE_OFFSET
@@ -178,7 +178,7 @@ class Expert:
         if prim.name == "close to":
             if prim.target == "door handle":
                 return self._close_to_handle()
-            if task.skill in ("push_front", "push_aside", "knock_over"):
+            if skills.get(task.skill).push_direction is not None:
                 return self._close_to_push(prim)
             if task.skill == "move_near" and prim.target == task.second:
                 return self._carry_near(task.target, task.second)
@@ -217,9 +217,9 @@ class Expert:
     def _carry_near(self, name: str, other: str):
         """Carry the held object A to a free spot beside B, ~8 cm centre to centre (success needs < 10)."""
         spec_a, pos_a, _ = self._obj(name)
-        spec_b, pos_b, _ = self._obj(other)
+        _, pos_b, _ = self._obj(other)
         start = self.env._start[name]
-        gap = max(0.075, spec_a.footprint_radius + spec_b.footprint_radius + 0.012)
+        gap = progress.beside_m(name, other)
         u0 = np.arctan2(start[1] - pos_b[1], start[0] - pos_b[0])
         others = [n for n in self.env.task.object_names if n not in (name, other)]
         spot = None
@@ -265,17 +265,18 @@ class Expert:
 
     def _close_to_push(self, prim: prims.Primitive):
         push = next(p for p in self.plan if p.name == "push")  # start behind, w.r.t. the push
-        goal = progress.push_start(self.env, prim.target, push.direction, self.env.task.skill == "knock_over")
-        yaw = float(np.arctan2(*self._push_dir(push)[1::-1]))  # the closed fingers' wide side faces the push
+        goal = progress.push_start(self.env, prim.target, push.direction, skills.get(self.env.task.skill).push_high)
+        d = self._push_dir(push)
+        yaw = float(np.arctan2(d[1], d[0]))  # the closed fingers' wide side faces the push
         travel = max(self._tallest(), goal[2]) + self.cfg.clearance
         yield from self._approach(goal, yaw, CLOSED, travel)
 
     def _push(self, prim: prims.Primitive):
         spec, pos0, _ = self._obj(prim.target)
-        d = self._push_dir(prim)[:2]
+        d = self._push_dir(prim)
         lateral = np.array([-d[1], d[0]])
         grip0 = self.env._grip_pose()[0]
-        knock = self.env.task.skill == "knock_over"
+        knock = skills.get(self.env.task.skill).push_high
         goal_dist = 0.15 if knock else self.cfg.push_distance
         rot = ik.rot_xyz(0, 0, self._yaw()) @ ik.R_DOWN
         for _ in range(self._steps(self.cfg.max_motion_s)):

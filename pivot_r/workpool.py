@@ -28,7 +28,8 @@ class PoolError(RuntimeError):
     """A job cannot be done: its worker died twice, it raised, or a worker could not start."""
 
 
-def _say(message: str) -> None:
+def say(message: str) -> None:
+    """A note on stderr that does not garble the progress bar."""
     tqdm.write(f"collect: {message}", file=sys.stderr)  # beside the progress bar, not through it
 
 
@@ -142,7 +143,7 @@ class OrderedPool:
         job = self.jobs[held]
         if self.deaths[held] > 1:
             raise PoolError(f"a worker died twice on {job}, {_death(process)}: giving up, nothing was written")
-        _say(f"the worker running {job} died, {_death(process)}: retrying it once in a fresh worker")
+        say(f"the worker running {job} died, {_death(process)}: retrying it once in a fresh worker")
         heapq.heappush(pending, held)
 
     def results(self):

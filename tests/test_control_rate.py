@@ -43,10 +43,14 @@ def test_same_durations_and_primitives_at_both_rates(two_rates):
     secs10 = np.mean([len(d10[s]["actions"]) / 10 for s in common])
     secs30 = np.mean([len(d30[s]["actions"]) / 30 for s in common])
     assert abs(secs30 - secs10) <= 0.15 * secs10, (secs10, secs30)
-    for s in common:  # one PAC frame per primitive, for the same primitives in the same order
-        seq10 = [int(k) for k, _ in _runs(d10[s]["primitive"])]
-        seq30 = [int(k) for k, _ in _runs(d30[s]["primitive"])]
-        assert seq10 == seq30, (d10[s]["attrs"]["skill"], seq10, seq30)
+    diffs = []
+    for s in common:  # one PAC frame per primitive, the same primitives in the same order, taking the same time
+        runs10, runs30 = _runs(d10[s]["primitive"]), _runs(d30[s]["primitive"])
+        assert [k for k, _ in runs10] == [k for k, _ in runs30], (d10[s]["attrs"]["skill"], runs10, runs30)
+        for (_, n10), (_, n30) in zip(runs10, runs30):
+            a, b = n10 / 10, n30 / 30
+            diffs.append(abs(a - b) <= max(0.3, 0.25 * a))
+    assert np.mean(diffs) >= 0.95, f"{np.mean(diffs):.2f} of primitives take the same time (0.3 s or 25 %)"
 
 
 def _runs(labels):

@@ -180,10 +180,14 @@ def test_wrong_action_shape_is_refused(fast_env):
 def test_bad_task_option_leaves_the_env_as_it_was(fast_env):
     obs, info = fast_env.reset(seed=1, options={"skill": "pick", "level": 1})
     task = fast_env.task
-    with pytest.raises(ValueError, match="Task"):
-        fast_env.reset(options={"task": "garbage"})
-    assert fast_env.task is task
-    fast_env.step(np.zeros(7))
+    from dataclasses import replace
+
+    for bad in ("garbage", replace(task, skill="fly"), replace(task, target="banana"),
+                replace(task, table=9), replace(task, light=(float("nan"), 0.0, 1.0))):
+        with pytest.raises(ValueError):
+            fast_env.reset(options={"task": bad})
+        assert fast_env.task is task
+        fast_env.step(np.zeros(7))
 
 
 def test_image_left_is_the_robots_left_and_image_up_is_far():

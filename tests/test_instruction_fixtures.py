@@ -10,9 +10,11 @@ produced when a person looked at the scene and agreed that the instruction picks
 The test regenerates every instruction and re-checks the description it uses with the independent predicates of
 test_instructions.py. Entries with a "note" are the bugs found in review, placed by hand.
 
-To look at the scenes (top-down, left = +y on the left, back = +x at the top, target starred, B crossed):
+To look at the scenes (top-down, left = +y on the left, back = +x at the top, target starred, B crossed), and as
+the policy camera shows them (spatial words are judged on where objects appear in that image):
 
     .venv/bin/python tests/test_instruction_fixtures.py --render /tmp/instruction_fixtures
+    .venv/bin/python tests/test_instruction_fixtures.py --policy /tmp/instruction_fixtures
 
 When a generator change alters an instruction on purpose, check the new wording against the picture before
 updating the fixture.
@@ -151,7 +153,40 @@ def render(out_dir: str) -> None:
     print(f"wrote {len(ENTRIES)} PNGs to {out}")
 
 
+def render_policy(out_dir: str) -> None:
+    """One PNG per fixture: the scene in the policy camera (the light of a seen episode), instruction as title."""
+    import textwrap
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    import pivot_r  # noqa: F401  (selects offscreen rendering before MuJoCo loads)
+    from pivot_r.sim import tasks
+    from pivot_r.sim.env import MiniWaveEnv
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    env = MiniWaveEnv(image_size=224)
+    for i, e in enumerate(ENTRIES):
+        placements = tuple(tasks.Placement(o["name"], o["x"], o["y"], 0.0) for o in e["objects"])
+        # shown as a pick scene: the view does not depend on the skill, and some fixtures pair a skill with a
+        # target it cannot use (they test wording, not feasibility)
+        env.reset(options={"task": tasks.Task(e["level"], "pick", e["target"], None, None, placements,
+                                              e["instruction"], 0, (0.4, 0.5, 1.2), False, 0.0)})
+        fig, ax = plt.subplots(figsize=(4, 4.4))
+        ax.imshow(env.render_camera())
+        ax.axis("off")
+        ax.set_title(f"#{i} target={e['target']}\n" + "\n".join(textwrap.wrap(e["instruction"], 55)), fontsize=7)
+        fig.tight_layout()
+        fig.savefig(out / f"policy_{i:02d}.png", dpi=110)
+        plt.close(fig)
+    env.close()
+    print(f"wrote {len(ENTRIES)} policy-camera PNGs to {out}")
+
+
 if __name__ == "__main__":
-    if len(sys.argv) != 3 or sys.argv[1] != "--render":
-        raise SystemExit("usage: test_instruction_fixtures.py --render OUT_DIR")
-    render(sys.argv[2])
+    if len(sys.argv) != 3 or sys.argv[1] not in ("--render", "--policy"):
+        raise SystemExit("usage: test_instruction_fixtures.py --render|--policy OUT_DIR")
+    (render if sys.argv[1] == "--render" else render_policy)(sys.argv[2])

@@ -248,7 +248,9 @@ def test_level3_unique_through_table_in_many_scenes():
 # Referring expressions re-checked from the geometry
 
 def xy(o):
-    return np.asarray(o.position, float)[:2]
+    """Where the object's centre appears in the policy image: the frame the spatial words are judged in."""
+    from pivot_r.sim import scene
+    return scene.policy_view(o.position)
 
 
 def group_members(objs, t, gkind, gval):

@@ -24,14 +24,15 @@ def _rollout(env, seed, skill):
 
 
 def test_progress_agrees_with_the_expert(fast_env):
-    """On successful expert demos the env's current primitive matches the expert's own label on >= 95 % of steps."""
-    agree = total = 0
-    for skill in SKILLS:
-        labels, reported, info = _rollout(fast_env, 21, skill)
-        assert info["success"], skill
-        agree += int((labels == reported).sum())
-        total += len(labels)
-    assert agree / total >= 0.95, f"agreement {agree / total:.3f}"
+    """On successful expert demos the env's current primitive matches the expert's own label on >= 95 % of
+    steps pooled, and on >= 90 % for every skill."""
+    from pivot_r.sim import progress
+
+    rows = progress.agreement(fast_env, SKILLS, levels=(2,), episodes=1, seed=21)
+    assert all(r["demos"] == 1 for r in rows.values()), rows
+    assert all(r["agreement"] >= 0.9 for r in rows.values()), rows
+    pooled = sum(r["agreement"] * r["steps"] for r in rows.values()) / sum(r["steps"] for r in rows.values())
+    assert pooled >= 0.95, pooled
 
 
 def test_info_reports_the_current_primitive_for_any_actions(fast_env):

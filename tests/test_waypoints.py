@@ -80,10 +80,9 @@ def test_thresholds_are_per_second_not_per_step():
     # the same instants in seconds: at rest at 1.1 s (first still step ends), gripper starts at 2.1 s
     assert np.allclose(rest10 * dt10, rest30 * dt10 / 3, atol=dt10)
     assert len(rest10) == len(rest30) == 3, (rest10, rest30)
-    # per-step thresholds would call the 30 Hz hand (3.3 mm/step < 5 mm/step) at rest from the start
-    legacy = wp.WaypointThresholds(rest_speed=0.005 / dt10, gripper_rate=0.01 / dt10)
-    assert wp.rsc_frames(state30, dt10 / 3, legacy).tolist() == rest30.tolist()
-    assert wp.rsc_frames(state30, dt10, legacy).tolist() != rest30.tolist()  # wrong dt -> wrong frames
+    # per-step thresholds (what labelling 30 Hz data as if it were 10 Hz amounts to) would call the moving 30 Hz
+    # hand (3.3 mm/step < 5 mm/step) at rest from the start
+    assert wp.rsc_frames(state30, dt10).tolist() != rest30.tolist()
 
 
 def test_interval_is_half_a_second():

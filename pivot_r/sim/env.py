@@ -53,15 +53,23 @@ class EnvConfig:
     def __post_init__(self):
         for name in ("control_hz", "timestep", "max_speed", "max_turn_rate"):
             v = getattr(self, name)
-            if not (isinstance(v, numbers.Real) and np.isfinite(v) and v > 0):
+            if isinstance(v, bool) or not (isinstance(v, numbers.Real) and np.isfinite(v) and v > 0):
                 raise ValueError(f"EnvConfig.{name} must be a finite number > 0, not {v!r}")
+            object.__setattr__(self, name, float(v))  # plain floats: the config is stored as JSON with datasets
         if self.control_hz * self.timestep > 1.0:
             raise ValueError(f"control_hz={self.control_hz} is faster than the physics ({1 / self.timestep:g} Hz "
                              f"at timestep={self.timestep}); use a smaller timestep")
         if self.phrasing not in ("train", "test"):
             raise ValueError(f"phrasing must be 'train' or 'test', not {self.phrasing!r}")
-        if not (isinstance(self.image_size, numbers.Integral) and 16 <= self.image_size <= 1024):
+        if isinstance(self.image_size, bool) or not (isinstance(self.image_size, numbers.Integral)
+                                                      and 16 <= self.image_size <= 1024):
             raise ValueError(f"image_size must be an int in [16, 1024], not {self.image_size!r}")
+        object.__setattr__(self, "image_size", int(self.image_size))
+        missing = set(SKILLS) - set(self.time_limits)
+        bad = {k: v for k, v in self.time_limits.items() if not (np.isfinite(v) and v > 0)}
+        if missing or bad:
+            raise ValueError(f"time_limits needs a positive number of seconds for every skill "
+                             f"(missing: {sorted(missing)}, bad: {bad})")
 
     @property
     def dt(self) -> float:
@@ -127,7 +135,7 @@ class MiniWaveEnv(gymnasium.Env):
         self._table_geom = m.geom("table").id
         self._key_light = m.light("key").id
         q_guess = np.array([0.0, -0.3, 0.0, -2.3, 0.0, 0.5, 0.0])
-        self.ik = ik.DifferentialIK(m, "grip", self._arm_q, self._arm_d, q_guess, ik.IKConfig())
+        self.ik = ik.DifferentialIK(m, "grip", self._arm_q, self._arm_d, q_guess, ik.IKConfig(), dt=cfg.dt)
         # a converged solve for poses set directly at reset (home, holding the object for `place`)
         self._ik_reset = ik.DifferentialIK(m, "grip", self._arm_q, self._arm_d, q_guess, ik.IKConfig(iterations=300))
         self.q_home = self._ik_reset.solve(q_guess, HOME_POS, ik.R_DOWN)
@@ -153,9 +161,7 @@ class MiniWaveEnv(gymnasium.Env):
             raise ValueError(f"unknown reset option(s) {sorted(unknown)}; use level, skill, variation, target, "
                              "objects, phrasing or task")
         if "task" in options:
-            task = options["task"]
-            if not isinstance(task, tasks.Task):  # checked before anything changes: a bad task leaves the env as it was
-                raise ValueError(f"options['task'] must be a pivot_r.sim.tasks.Task, not {type(task).__name__}")
+            task = tasks.check_task(options["task"])  # before anything changes: a bad task leaves the env as it was
         else:
             rng = self.np_random
             skill = options.get("skill")
@@ -165,8 +171,8 @@ class MiniWaveEnv(gymnasium.Env):
             task = tasks.sample_task(rng, level, skill, options.get("variation", "seen"),
                                      options.get("phrasing", self.cfg.phrasing), target=options.get("target"),
                                      object_names=options.get("objects"))
-        self.task = task
-        self.plan = skill_registry.plan(task.skill, task.target, task.second, task.direction)
+        plan = skill_registry.plan(task.skill, task.target, task.second, task.direction)
+        self.task, self.plan = task, plan
         self._build_scene(task)
         self.steps = 0
         return self._obs(), self._info()

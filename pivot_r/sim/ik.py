@@ -54,14 +54,16 @@ class IKConfig:
     iterations: int = 6        # DLS iterations per control step (the target moves <= 2 cm a step)
     damping: float = 0.03      # lambda: keeps steps bounded near singularities
     rot_weight: float = 0.5    # metres per radian when mixing position and orientation error
-    nullspace_gain: float = 0.1  # pull toward home posture inside the Jacobian's null space
+    nullspace_gain: float = 0.1  # pull toward home posture inside the Jacobian's null space, per iteration at
+                                 # 10 Hz; scaled by dt so the pull per second is the same at any control rate
     max_dq: float = 0.2        # rad per iteration
 
 
 class DifferentialIK:
     def __init__(self, model: mujoco.MjModel, site: str, arm_qpos_adr: np.ndarray, arm_dof_adr: np.ndarray,
-                 q_home: np.ndarray, cfg: IKConfig = IKConfig()):
+                 q_home: np.ndarray, cfg: IKConfig = IKConfig(), dt: float = 0.1):
         self.model, self.cfg = model, cfg
+        self.nullspace_gain = cfg.nullspace_gain * dt / 0.1
         self.site_id = model.site(site).id
         self.qadr, self.dadr = np.asarray(arm_qpos_adr), np.asarray(arm_dof_adr)
         self.q_home = np.asarray(q_home, dtype=float)
@@ -90,6 +92,6 @@ class DifferentialIK:
             jjt = jac @ jac.T + cfg.damping ** 2 * np.eye(6)
             dq = jac.T @ np.linalg.solve(jjt, err)
             null = np.eye(len(q)) - jac.T @ np.linalg.solve(jjt, jac)
-            dq += null @ (cfg.nullspace_gain * (self.q_home - q))
+            dq += null @ (self.nullspace_gain * (self.q_home - q))
             q = np.clip(q + np.clip(dq, -cfg.max_dq, cfg.max_dq), self.q_low, self.q_high)
         return q

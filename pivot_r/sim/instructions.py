@@ -23,9 +23,11 @@ the referring expression can be read as part of it ("Move the yellow one closer 
 one); and location phrases after a noun are relative clauses ("the one that's closer to you"), so a motion verb
 cannot take them as its goal ("take the object behind the red can" can be read as "put it behind the can").
 
-Spatial frame. Positions are world (x, y[, z]) in metres: left = +y, right = -y, "far"/"behind"/"at the back" = +x
-(farther from the robot), "near"/"in front"/"closest to you" = -x. The policy camera's documentation says how its
-image shows this frame.
+Spatial frame. Positions are world (x, y, z) in metres: left = +y, right = -y, "far"/"behind"/"at the back" = +x
+(farther from the robot), "near"/"in front"/"closest to you" = -x. The policy camera is rolled so that its image
+shows this frame (up = far, left = left), and the spatial words are judged where each object's centre appears in
+that image (`scene.policy_view`), not on the table: from the camera at the robot's left, a tall object's centre
+appears further right than a short one standing at the same y.
 
 `describe` returns structured `Expression`s (text plus what they assert), so tests can re-check every claim
 independently; `referring_expressions` is the plain-text view of it.
@@ -39,6 +41,7 @@ from typing import Sequence
 import numpy as np
 
 from .intents import CATEGORY_PHRASES, FUNCTION_PHRASES, INTENTS, fits, fitting_objects, phrase_intents  # noqa: F401
+from . import scene
 from .objects import ObjectSpec
 from .skills import DOOR_SKILLS, LEVELS, REGISTRY, SKILLS, check_level, check_skill
 
@@ -262,7 +265,8 @@ def _index(objects: Sequence[SceneObject], name: str, role: str = "target") -> i
 
 
 def _xy(o: SceneObject) -> np.ndarray:
-    return np.asarray(o.position, dtype=float)[:2]
+    """(far, left) of the object's centre as the policy image shows it, in metres at the table centre."""
+    return scene.policy_view(o.position)
 
 
 def _volume(spec: ObjectSpec) -> float:

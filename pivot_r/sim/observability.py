@@ -134,13 +134,16 @@ def measure_colours(env, variations=("seen", "unseen_table", "changing_light"), 
                 for seed in seeds:
                     env.reset(seed=seed, options={"skill": skill, "level": 1, "target": spec.name,
                                                   "variation": variation})
-                    for _ in range(15 if variation == "changing_light" else 0):
-                        env.step(np.zeros(7, np.float32))  # let the light drift away from its start
-                    rgb = env.render_camera()
-                    mask = interior(np.isin(seg.geom_ids(), object_geoms(env, spec.name)))
-                    colour = lit_colour(rgb[mask]) if mask.any() else np.zeros(3)
-                    rows.append({"variation": variation, "seed": seed, "pixels": int(mask.sum()),
-                                 "rgb": [int(c) for c in colour], "word": colour_word(colour)})
+                    # under changing light: near its brightest (1.5 s) and its darkest (4.7 s) moment
+                    for t in ((15, 47) if variation == "changing_light" else (0,)):
+                        while env.steps < t:
+                            env.step(np.zeros(7, np.float32))
+                        rgb = env.render_camera()
+                        mask = interior(np.isin(seg.geom_ids(), object_geoms(env, spec.name)))
+                        colour = lit_colour(rgb[mask]) if mask.any() else np.zeros(3)
+                        rows.append({"variation": variation, "seed": seed, "t_s": round(env.steps * env.dt, 2),
+                                     "pixels": int(mask.sum()), "rgb": [int(c) for c in colour],
+                                     "word": colour_word(colour)})
             out[spec.name] = {"colour": spec.color, "renders": rows,
                               "agree": sum(r["word"] == spec.color for r in rows), "n": len(rows)}
     finally:

@@ -3,7 +3,8 @@
 Each primitive has a completion check: a condition on what the simulator shows now that holds once the
 primitive has done its job and keeps holding while that progress stands ("the can is held", "the can is
 held and 10 cm up", "the door is past 80 degrees and the hand has let go"). A check also includes what
-its primitive builds on, so it cannot hold before its predecessors have done their part.
+its primitive builds on, so it cannot hold before its predecessors have done their part. The last primitive
+of a plan is done when the skill's success check holds.
 
 The current primitive is the one after the last completed one: scanning the plan backwards, the first
 primitive whose check holds marks everything before it done. So progress steps back by itself when it is
@@ -16,7 +17,8 @@ from __future__ import annotations
 import numpy as np
 
 from . import grasp, objects as objs
-from .skills import DOOR_CLOSED_DEG, DOOR_OPEN_DEG, FALLEN_DEG, LIFT_M, NEAR_M, PUSH_DIRECTIONS, PUSH_M
+from . import skills
+from .skills import DOOR_CLOSED_DEG, DOOR_OPEN_DEG, NEAR_M, PUSH_DIRECTIONS, PUSH_M
 
 AT_GRASP_M = 0.012      # close to (grasp): fingertip pads this close to where a grasp holds the object
 AT_HANDLE_M = 0.010     # close to (door handle): one finger must go between the post and the panel
@@ -24,8 +26,14 @@ BEHIND_M = 0.025        # close to (push): the hand between its start behind the
 IN_LINE_M = 0.008       # ... and this close to the object's centre line and the push height (a glue stick is
                         # 2.8 cm wide; pushed higher, a tall thin object spins away instead of sliding)
 PUSH_STANDOFF_M = 0.045  # the start is this far behind the object's side
+PUSH_BEGUN_M = 0.01     # the push has begun: the object moved 1 cm the way it is pushed ...
+TIP_BEGUN_DEG = 10      # ... or tipped 10 degrees
 CARRY_LIFT_M = 0.07     # move up (carry): the held object is this far off the table ...
-CARRY_CLEAR_M = 0.03    # ... and its bottom this far above every other object's top
+CARRY_CLEAR_M = 0.03    # ... and its bottom this far above every other object's top;
+CARRY_SAG_M = 0.02      # once carried away (CARRIED_M from where it stood) it may sag by this much, as a held
+CARRIED_M = 0.02        # object does while the arm moves, and still count as up
+BESIDE_GAP_M = 0.012    # move_near sets A down this far from B, footprint to footprint (see beside_m) ...
+AT_SPOT_M = 0.005       # ... and "close to B" holds when A is this close to that distance
 
 
 def _grasp_point(env, name: str) -> np.ndarray:
@@ -59,56 +67,64 @@ def push_start(env, name: str, direction: str, knock: bool) -> np.ndarray:
 
 def _behind(env, name: str, direction: str, knock: bool) -> bool:
     """The hand is behind the object, ready to push it or pushing it: in line with it, between its start
-    position behind the object and touching it, at the push height (a knock's hand rises as it tips)."""
+    position behind the object and touching it, at the push height (a knock's hand rises as it tips).
+    Strict before the push (the approach ends here), looser once the object has begun to move or tip: a
+    pushed object slides a little sideways, and a tipping one drops its centre."""
     d = PUSH_DIRECTIONS[direction]
+    m = env.measure()
+    pushing = float((m.target.pos - m.target.start)[:2] @ d) > PUSH_BEGUN_M or m.target.tilt > TIP_BEGUN_DEG
+    tol = BEHIND_M if pushing else IN_LINE_M
     rel = env.grip_pos() - push_start(env, name, direction, knock)
     along, across = float(rel[:2] @ d), float(abs(rel[0] * d[1] - rel[1] * d[0]))
-    rise = 0.3 * max(along, 0.0) if knock else 0.0  # the knocking hand follows the tipping top up
-    return bool(-IN_LINE_M < along < PUSH_STANDOFF_M + BEHIND_M and across < IN_LINE_M
-                and -IN_LINE_M < rel[2] < IN_LINE_M + rise)
+    rise = 0.3 * max(along, 0.0) + (0.1 if pushing else 0.0) if knock else 0.0  # the knocking hand follows the top up
+    return bool(-tol < along < PUSH_STANDOFF_M + BEHIND_M and across < tol and -tol < rel[2] < tol + rise)
+
+
+def _carried_high(env, name: str, m) -> bool:
+    """High enough to carry over every other object (a little lower will do once carried away: it sags)."""
+    bottom = m.target.pos[2] - m.target.rest_z  # height of its bottom above the table
+    carried = float(np.linalg.norm((m.target.pos - m.target.start)[:2])) > CARRIED_M
+    need = max(CARRY_LIFT_M, env.tallest_top(exclude=(name,)) + CARRY_CLEAR_M) - (CARRY_SAG_M if carried else 0.0)
+    return bool(bottom >= need)
+
+
+def beside_m(a: str, b: str) -> float:
+    """How far apart (centre to centre) object a is set down beside object b: their footprints plus a gap.
+    At most 8.7 cm for the pairs move_near draws, inside its 10 cm success distance."""
+    return max(0.075, objs.get(a).footprint_radius + objs.get(b).footprint_radius + BESIDE_GAP_M)
 
 
 def completed(env, plan: list, i: int) -> bool:
     """Does primitive `plan[i]` hold as done, on what the simulator shows now?"""
-    p, task = plan[i], env.task
-    grip = env.grip_pos()
+    p, task, skill = plan[i], env.task, skills.get(env.task.skill)
     m = env.measure()
+    if i == len(plan) - 1:  # the last primitive is done when the skill is: lifted, placed, pushed, opened ...
+        return skill.success(m)
+    grip = env.grip_pos()
     if p.name == "close to":
         if p.target == "door handle":
             return bool(np.linalg.norm(grip - env.handle_pos()) < AT_HANDLE_M)
-        if task.skill == "move_near" and p.target == task.second:  # carrying A over to B
-            a, b = m.target, m.second
-            return _held(env, task.target) and bool(np.linalg.norm((a.pos - b.pos)[:2]) < NEAR_M)
+        if p.target == task.second:  # carrying A over to B: A held above its spot beside B; once A is lowered
+            gap = float(np.linalg.norm((m.target.pos - m.second.pos)[:2]))  # below carrying height, near B will do
+            lowered = not _carried_high(env, task.target, m)
+            return _held(env, task.target) and gap < (NEAR_M if lowered else beside_m(task.target, task.second) + AT_SPOT_M)
         push = next((q for q in plan if q.name == "push"), None)
         if push is not None:
-            return _behind(env, p.target, push.direction, task.skill == "knock_over")
+            return _behind(env, p.target, push.direction, skill.push_high)
         return bool(np.linalg.norm(grip - _grasp_point(env, p.target)) < AT_GRASP_M) or _held(env, p.target)
     if p.name == "grasp":
         if p.target == "door handle":
             return env.gripper_cmd > 0 and env.touching_handle()
         return _held(env, p.target)
     if p.name == "move up":
-        if not _held(env, p.target):
-            return False
-        if task.skill == "pick":
-            return m.target.pos[2] - m.target.rest_z >= LIFT_M
-        bottom = m.target.pos[2] - m.target.rest_z  # height of its bottom above the table
-        return bool(bottom >= CARRY_LIFT_M and bottom >= env.tallest_top(exclude=(p.target,)) + CARRY_CLEAR_M)
+        return _held(env, p.target) and _carried_high(env, p.target, m)
     if p.name == "move down":
-        near_ok = task.skill != "move_near" or bool(np.linalg.norm((m.target.pos - m.second.pos)[:2]) < NEAR_M)
-        return _held(env, p.target) and m.target.on_table and near_ok
+        near_b = m.second is None or bool(np.linalg.norm((m.target.pos - m.second.pos)[:2]) < NEAR_M)
+        return _held(env, p.target) and m.target.on_table and near_b
     if p.name == "release":
-        if p.target == "door handle":
-            door_done = (m.door_angle_deg > DOOR_OPEN_DEG if task.skill == "open_door"
-                         else m.door_angle_deg < DOOR_CLOSED_DEG)
-            return door_done and env.gripper_cmd < 0 and not env.touching_handle()
-        placed = m.target.on_table and (task.skill != "move_near" or
-                                        bool(np.linalg.norm((m.target.pos - m.second.pos)[:2]) < NEAR_M))
-        return bool(placed and _let_go(env, p.target))
+        return m.target.on_table and _let_go(env, p.target)
     if p.name == "push":
-        if task.skill == "knock_over":
-            return m.target.tilt > FALLEN_DEG
-        return float((m.target.pos - m.target.start)[:2] @ PUSH_DIRECTIONS[p.direction]) >= PUSH_M
+        return skills.pushed(m, p.direction) >= PUSH_M
     if p.name == "open":
         return m.door_angle_deg > DOOR_OPEN_DEG
     if p.name == "close":
@@ -122,3 +138,65 @@ def current_index(env, plan: list) -> int:
         if completed(env, plan, i):
             return min(i + 1, len(plan) - 1)
     return 0
+
+
+def agreement(env, skills_, levels=(1, 2, 3, 4), episodes: int = 3, seed: int = 0) -> dict:
+    """How often the current primitive from these checks equals the expert's own label, on successful demos."""
+    from ..collect import episode_seed
+    from ..expert import Expert
+
+    out = {}
+    for skill in skills_:
+        agree = steps = demos = 0
+        for level in levels:
+            for k in range(episodes):
+                _, info = env.reset(seed=episode_seed(seed, level, skill, k), options={"skill": skill, "level": level})
+                expert = Expert(env)
+                expert.reset()
+                labels, reported, done = [], [], False
+                while not done:
+                    action, index = expert.act()
+                    labels.append(index)
+                    reported.append(info["primitive_index"])
+                    _, _, terminated, truncated, info = env.step(action)
+                    done = terminated or truncated
+                if info["success"]:
+                    agree += int((np.array(labels) == np.array(reported)).sum())
+                    steps += len(labels)
+                    demos += 1
+        out[skill] = {"agreement": agree / max(steps, 1), "steps": steps, "demos": demos}
+    return out
+
+
+def main(argv=None) -> int:
+    import argparse
+    import json
+    import sys
+    from pathlib import Path
+
+    from ..config import RESULTS_DIR
+    from .env import MiniWaveEnv
+
+    p = argparse.ArgumentParser(prog="python -m pivot_r.sim.progress",
+                                description="Agreement of the progress checks with the expert's labels.")
+    p.add_argument("--episodes", type=int, default=3, help="per skill and level")
+    p.add_argument("--control-hz", type=float, nargs="+", default=[10.0, 30.0])
+    p.add_argument("--out", default=str(RESULTS_DIR / "progress_agreement.json"))
+    args = p.parse_args(argv)
+    result = {"command": "python -m pivot_r.sim.progress " + " ".join(sys.argv[1:] if argv is None else argv)}
+    for hz in args.control_hz:
+        env = MiniWaveEnv(render_obs=False, control_hz=hz)
+        rows = agreement(env, skills.SKILLS, episodes=args.episodes)
+        env.close()
+        pooled = sum(r["agreement"] * r["steps"] for r in rows.values()) / sum(r["steps"] for r in rows.values())
+        result[f"{hz:g}hz"] = {"per_skill": rows, "pooled": pooled}
+        for skill, r in rows.items():
+            print(f"{hz:4g} Hz {skill:11s} {100 * r['agreement']:5.1f} % of {r['steps']} steps ({r['demos']} demos)")
+        print(f"{hz:4g} Hz pooled      {100 * pooled:5.1f} %")
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.out).write_text(json.dumps(result, indent=1) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -86,6 +86,20 @@ def look_at_xyaxes(pos, lookat, up_hint=(1.0, 0.0, 0.0)) -> tuple[float, ...]:
     return tuple(float(v) for v in np.concatenate([right, up]))
 
 
+def policy_view(point) -> np.ndarray:
+    """Where a world point appears in the policy image, as (up, left) in metres of table at the look-at point:
+    the pinhole projection of the policy camera, scaled by its distance to the look-at point. Up is away from the
+    robot and left is the robot's left, the frame the instructions' spatial words use, so the words are judged on
+    what the image shows: a tall object's centre leans toward the image's right, and this says by how much."""
+    xy = look_at_xyaxes(POLICY_CAMERA_POS, POLICY_CAMERA_LOOKAT)
+    right, up = np.array(xy[:3]), np.array(xy[3:])
+    back = np.cross(right, up)
+    rel = np.asarray(point, float) - np.asarray(POLICY_CAMERA_POS)
+    depth = -float(rel @ back)
+    dist = float(np.linalg.norm(np.subtract(POLICY_CAMERA_POS, POLICY_CAMERA_LOOKAT)))
+    return np.array([rel @ up, -(rel @ right)]) * dist / depth
+
+
 def policy_fovy() -> float:
     """Vertical field of view (degrees) that makes 7 patches span 7 * PATCH_METRES at the look-at distance."""
     dist = float(np.linalg.norm(np.subtract(POLICY_CAMERA_POS, POLICY_CAMERA_LOOKAT)))

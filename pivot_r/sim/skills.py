@@ -134,6 +134,7 @@ class Skill:
     needs_second: bool = False                  # move A near B
     needs_direction: bool = False               # push aside: left or right
     push_direction: Callable[[str | None], str] | None = None  # direction of its push primitive
+    push_high: bool = False                     # push near the top, so the object tips instead of sliding
     templates: dict | None = None               # {level: {"train" | "test": (template, ...)}}: instructions.py fills the slots
     corridor: float | None = None               # push skills: metres the swept corridor reaches past the target
                                                 # (None: the object's height, it falls that far)
@@ -381,6 +382,7 @@ REGISTRY: tuple[Skill, ...] = (
     Skill("knock_over", "knock the target object over", "the object has fallen over on the table",
           lambda t, b, d: [P("close to", t), P("push", t, "front")], _fallen, 6.0,
           eligible=lambda spec: spec.tall, target_region=_knock_region, push_direction=lambda d: "front",
+          push_high=True,
           templates={
               1: {
                   "train": ('knock over {t}',

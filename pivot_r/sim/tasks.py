@@ -200,3 +200,32 @@ def sample_task(rng: np.random.Generator, level: int, skill: str, variation: str
         return Task(level, skill, tgt, second, direction, tuple(placements), text, int(rng.choice(var.tables)),
                     light, var.changing_light, door_angle, var.name, phrasing)
     raise RuntimeError(f"could not sample a feasible {skill!r} task at level {level} in {max_tries} tries")
+
+
+def check_task(task) -> Task:
+    """A `Task` built by hand (replays, tests) checked as `sample_task` would have made it: ValueError if not."""
+    if not isinstance(task, Task):
+        raise ValueError(f"a task must be a pivot_r.sim.tasks.Task, not {type(task).__name__}")
+    check_level(task.level)
+    skill = skills.get(task.skill)
+    names = list(task.object_names)
+    for n in names:
+        objs.get(n)
+    if len(set(names)) != len(names):
+        raise ValueError(f"each object can be in a scene once: {names}")
+    if skill.door:
+        if task.target != "door":
+            raise ValueError(f"{task.skill!r} acts on the door: its target is 'door', not {task.target!r}")
+    elif task.target not in names or task.target not in eligible_targets(task.skill):
+        raise ValueError(f"target {task.target!r} must be in the scene ({', '.join(names)}) and usable for "
+                         f"{task.skill!r}")
+    if skill.needs_second and (task.second not in names or task.second == task.target):
+        raise ValueError(f"{task.skill!r} needs a second object in the scene, not {task.second!r}")
+    if not 0 <= task.table < len(scene.TABLES):
+        raise ValueError(f"table must be an index in [0, {len(scene.TABLES)}), not {task.table!r}")
+    if len(task.light) != 3 or not np.all(np.isfinite(task.light)) or task.light[0] < 0:
+        raise ValueError(f"light must be (intensity >= 0, azimuth, elevation), finite, not {task.light!r}")
+    if not all(np.isfinite([p.x, p.y, p.yaw]).all() for p in task.placements) or not np.isfinite(task.door_angle):
+        raise ValueError("placements and the door angle must be finite")
+    skills.plan(task.skill, task.target, task.second, task.direction)  # direction and second, as the plan needs
+    return task

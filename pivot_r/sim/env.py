@@ -192,7 +192,7 @@ class MiniWaveEnv(gymnasium.Env):
         self._set_light(0.0)
         self.q_target = self.q_home.copy()
         self.gripper_cmd = -1.0
-        if task.skill == "place":
+        if skill_registry.get(task.skill).starts_held:
             self._start_holding(task)
         self.target_pos, self.target_rot = self._grip_pose()
         d.ctrl[:7] = self.q_target

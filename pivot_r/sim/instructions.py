@@ -44,6 +44,7 @@ from .intents import CATEGORY_PHRASES, FUNCTION_PHRASES, INTENTS, fits, fitting_
 from . import scene
 from .objects import ObjectSpec
 from .skills import DOOR_SKILLS, LEVELS, REGISTRY, SKILLS, check_level, check_skill
+from .skills import get as skill_record
 
 PHRASINGS: tuple[str, ...] = ("train", "test")   # the phrasing split: which templates a task may use
 SPLITS = PHRASINGS                                # the older name, kept for callers that import it
@@ -572,9 +573,10 @@ def make_instruction(level: int, skill: str, objects: Sequence[SceneObject], rng
         raise InstructionError(str(e)) from None
     phrasing = _phrasing(phrasing, split)
     # Arguments a skill does not use are refused rather than ignored: they usually mean a mixed-up call.
-    if second is not None and skill != "move_near":
+    record = skill_record(skill)
+    if second is not None and not record.needs_second:
         raise InstructionError(f"{skill!r} takes no second object (got {second!r}); only move_near does")
-    if direction is not None and skill != "push_aside":
+    if direction is not None and not record.needs_direction:
         raise InstructionError(f"{skill!r} takes no direction (got {direction!r}); only push_aside does")
     template = _pick(rng, TEMPLATES[level][phrasing][skill])
 
@@ -588,24 +590,25 @@ def make_instruction(level: int, skill: str, objects: Sequence[SceneObject], rng
         raise InstructionError(f"{skill!r} needs a target object; the scene has: {_scene_list(objects)}")
     _index(objects, target)
     slots: dict[str, str] = {}
-    if skill == "move_near":
+    if record.needs_second:
         if second is None:
             raise InstructionError(f"move_near needs a second object to move {target!r} near; "
                                    f"the scene has: {_scene_list(objects)}")
         if second == target:
             raise InstructionError(f"move_near needs two different objects, got {target!r} twice")
         _index(objects, second, "second")
-    if skill == "push_aside":
+    if record.needs_direction:
         if direction not in DIRECTIONS:
             raise InstructionError(f"push_aside needs direction 'left' or 'right', got {direction!r}")
         slots["dir"] = direction
 
-    exprs = describe(level, target, objects, spatial=skill != "place", exclude_anchor=second)
+    # a target held in the gripper has no place on the table to describe
+    exprs = describe(level, target, objects, spatial=not record.starts_held, exclude_anchor=second)
     if not exprs:
         raise InstructionError(f"no level-{level} expression identifies {target!r} uniquely among: "
                                f"{_scene_list(objects)}")
     slots["t"] = _pick_expression(rng, exprs)
-    if skill == "move_near":
+    if record.needs_second:
         # B's description must not begin with A's or the other way round: "something to drink" and "something
         # to drink hot chocolate from" read as the same object until the last words.
         b_exprs = [e for e in describe(level, second, objects, exclude_anchor=target)

@@ -103,7 +103,7 @@ CATALOG: tuple[ObjectSpec, ...] = (
                ("a salty snack", "something crunchy to munch on", "a snack for movie night"),
                ("the tall yellow tube", "the yellow cylinder"), ("chips", "crisps tube", "pringles"),
                serves=("eat", "snack", "salty", "crunchy", "movie_night")),
-    ObjectSpec("coffee mug", "container", "white", (0.9, 0.88, 0.8, 1), "cylinder", (0.03, 0.045), 0.18,
+    ObjectSpec("coffee mug", "container", "white", (0.92, 0.9, 0.85, 1), "cylinder", (0.03, 0.045), 0.18,
                ("something to hold a hot drink", "something I can sip my tea from", "something to drink hot chocolate from"),
                ("the white thing that has a handle", "the short white cylinder that has a handle"), ("mug", "cup"),
                handle=True, serves=("drinkware", "hot")),

@@ -33,6 +33,7 @@ HUE_BANDS: dict[str, tuple[float, float]] = {
     "blue": (185, 250), "purple": (255, 295),
 }
 WHITE_MAX_SAT = 0.22
+WHITE_MIN_VALUE = 0.35  # a white object in the dimmest changing light is still white, not "unnamed"
 PINK_HUE = (295, 355)   # magenta to red: pink when saturation is moderate
 PINK_MAX_SAT = 0.65
 
@@ -42,7 +43,7 @@ def colour_word(rgb) -> str:
     r, g, b = (float(c) / 255 for c in rgb)
     h, s, v = colorsys.rgb_to_hsv(r, g, b)
     hue = h * 360
-    if s < WHITE_MAX_SAT and v > 0.4:
+    if s < WHITE_MAX_SAT and v > WHITE_MIN_VALUE:
         return "white"
     if (PINK_HUE[0] <= hue <= PINK_HUE[1] or hue < 10) and s < PINK_MAX_SAT and v > 0.4:
         return "pink"

@@ -135,6 +135,8 @@ class Skill:
     needs_direction: bool = False               # push aside: left or right
     push_direction: Callable[[str | None], str] | None = None  # direction of its push primitive
     push_high: bool = False                     # push near the top, so the object tips instead of sliding
+    starts_held: bool = False                   # the episode starts with the target in the closed gripper
+    door_starts_open: bool = False              # the episode starts with the door open
     templates: dict | None = None               # {level: {"train" | "test": (template, ...)}}: instructions.py fills the slots
     corridor: float | None = None               # push skills: metres the swept corridor reaches past the target
                                                 # (None: the object's height, it falls that far)
@@ -176,6 +178,7 @@ REGISTRY: tuple[Skill, ...] = (
           }),
     Skill("place", "put the held object down on the table", "the object stands upright on the table, released",
           lambda t, b, d: [P("move down", t), P("release", t)], _place_success, 3.0, target_region=_place_region,
+          starts_held=True,
           templates={
               1: {
                   "train": ('place {t}',
@@ -278,6 +281,7 @@ REGISTRY: tuple[Skill, ...] = (
     Skill("close_door", "close the cabinet door", "the door is closed to less than 10 degrees",
           lambda t, b, d: [P("close to", "door handle"), P("grasp", "door handle"), P("close", "door"),
                            P("release", "door handle")], lambda m: m.door_angle_deg < DOOR_CLOSED_DEG, 9.0, door=True,
+          door_starts_open=True,
           templates={
               1: {
                   "train": ('close the door',

@@ -137,6 +137,7 @@ def sample_task(rng: np.random.Generator, level: int, skill: str, variation: str
                 target: str | None = None, object_names: list[str] | None = None, max_tries: int = 200) -> Task:
     """Draw a feasible task. `target` / `object_names` pin the target and the scene's objects."""
     level, skill, var = check_level(level), check_skill(skill), get_variation(variation)
+    sk = skills.get(skill)
     if phrasing not in ("train", "test"):
         raise ValueError(f"phrasing must be 'train' or 'test', not {phrasing!r}")
     door = skill in DOOR_SKILLS
@@ -154,8 +155,8 @@ def sample_task(rng: np.random.Generator, level: int, skill: str, variation: str
         if not door and not set(object_names) & set(eligible_targets(skill)):
             raise ValueError(f"none of {list(object_names)} can be used for {skill!r}; eligible: "
                              f"{', '.join(eligible_targets(skill))}")
-        if skill == "move_near" and len(object_names) < 2:
-            raise ValueError("move_near needs at least two objects in the scene (A and B)")
+        if sk.needs_second and len(object_names) < 2:
+            raise ValueError(f"{skill} needs at least two objects in the scene (A and B)")
     for _ in range(max_tries):
         tgt, second, direction = ("door" if door else target), None, None
         if object_names is not None:
@@ -169,19 +170,19 @@ def sample_task(rng: np.random.Generator, level: int, skill: str, variation: str
                 tgt = str(rng.choice(eligible_targets(skill)))
             others = [o.name for o in objs.CATALOG if o.name != tgt]
             n_more = 0 if level == 1 else int(rng.integers(var.distractors[0], var.distractors[1] + 1))
-            if skill == "move_near":
+            if sk.needs_second:
                 n_more = max(n_more, 1)
             if door and level == 1:
                 n_more = 0
             names = ([] if door else [tgt]) + [str(n) for n in rng.choice(others, size=n_more, replace=False)]
-        if skill == "move_near":
+        if sk.needs_second:
             second = names[1] if object_names is None else str(rng.choice([n for n in names if n != tgt]))
             if objs.get(tgt).footprint_radius + objs.get(second).footprint_radius > 0.075:
                 if object_names is not None:
                     raise ValueError(f"{tgt!r} and {second!r} are too wide to stand within 10 cm of each other")
                 continue
             names = [tgt, second] + [n for n in names if n not in (tgt, second)]
-        if skill == "push_aside":
+        if sk.needs_direction:
             direction = str(rng.choice(["left", "right"]))
         placements = _layout(rng, skill, names, tgt, second, direction)
         if placements is None:
@@ -196,7 +197,7 @@ def sample_task(rng: np.random.Generator, level: int, skill: str, variation: str
                 raise
             continue
         light = (float(rng.uniform(0.3, 0.45)), float(rng.uniform(-np.pi, np.pi)), float(rng.uniform(1.0, 1.35)))
-        door_angle = float(rng.uniform(0.0, 0.05)) if skill != "close_door" else float(rng.uniform(1.45, 1.62))
+        door_angle = float(rng.uniform(1.45, 1.62)) if sk.door_starts_open else float(rng.uniform(0.0, 0.05))
         return Task(level, skill, tgt, second, direction, tuple(placements), text, int(rng.choice(var.tables)),
                     light, var.changing_light, door_angle, var.name, phrasing)
     raise RuntimeError(f"could not sample a feasible {skill!r} task at level {level} in {max_tries} tries")

@@ -77,7 +77,7 @@ def test_train_and_test_phrasings_disjoint():
 
 def test_template_slots_match_skill():
     for lv in LEVELS:
-        for split in I.SPLITS:
+        for split in I.PHRASINGS:
             for sk, ts in I.TEMPLATES[lv][split].items():
                 for t in ts:
                     slots = {f for _, f, _, _ in string.Formatter().parse(t) if f}
@@ -91,7 +91,7 @@ def test_no_garden_path_slots():
     # At levels 3 and 4 a description may be followed only by punctuation or "and": "Move the yellow one closer
     # to you a little to the left" must not be writable. Checked here with a regex of its own.
     for lv in (3, 4):
-        for split in I.SPLITS:
+        for split in I.PHRASINGS:
             for sk, ts in I.TEMPLATES[lv][split].items():
                 for t in ts:
                     for m in re.finditer(r"\{(t|b|door)\}", t):
@@ -108,7 +108,7 @@ def test_paper_door_examples():
     l4 = I.door_phrases(4)
     assert all("brown" in p for p in l4) and any("cream cabinet" in p for p in l4)
     # Level 3 door sentences describe the intent only: no "door" at all.
-    for split in I.SPLITS:
+    for split in I.PHRASINGS:
         for sk in DOOR_SKILLS:
             assert not any(re.search(r"\bdoors?\b", t, re.I) for t in I.TEMPLATES[3][split][sk])
 
@@ -465,7 +465,7 @@ def test_no_garden_path_instructions():
     for objs in scenes(150, seed=41):
         for skill in ("push_aside", "push_front", "move_near", "pick", "knock_over"):
             for level in (3, 4):
-                for split in I.SPLITS:
+                for split in I.PHRASINGS:
                     kw = kwargs_for(skill, objs, rng)
                     text = I.make_instruction(level, skill, objs, rng, split, **kw)
                     target = [e.text for e in I.describe(level, kw["target"], objs, exclude_anchor=kw.get("second"))]
@@ -502,8 +502,8 @@ def test_no_names_at_levels_3_and_4(level):
     rng = np.random.default_rng(100 + level)
     for objs in scenes(200, seed=10 + level):
         for skill in SKILLS:
-            for split in I.SPLITS:
-                text = I.make_instruction(level, skill, objs, rng, split=split, **kwargs_for(skill, objs, rng))
+            for split in I.PHRASINGS:
+                text = I.make_instruction(level, skill, objs, rng, phrasing=split, **kwargs_for(skill, objs, rng))
                 for o in objs:
                     for n in I.names_of(o.spec):
                         assert not I.mentions(text, n), (text, n)
@@ -516,9 +516,9 @@ def test_every_skill_generates(level):
     rng = np.random.default_rng(level)
     for objs in scenes(40, seed=20 + level):
         for skill in SKILLS:
-            for split in I.SPLITS:
+            for split in I.PHRASINGS:
                 kw = kwargs_for(skill, objs, rng)
-                text = I.make_instruction(level, skill, objs, rng, split=split, **kw)
+                text = I.make_instruction(level, skill, objs, rng, phrasing=split, **kw)
                 assert text and "{" not in text and "  " not in text
                 if level >= 2:
                     assert text[0].isupper()
@@ -533,8 +533,8 @@ def test_push_aside_direction_in_text():
     for level in LEVELS:
         for objs in scenes(30, seed=level):
             for d in ("left", "right"):
-                for split in I.SPLITS:
-                    text = I.make_instruction(level, "push_aside", objs, rng, split=split,
+                for split in I.PHRASINGS:
+                    text = I.make_instruction(level, "push_aside", objs, rng, phrasing=split,
                                               target=objs[0].spec.name, direction=d)
                     assert re.search(rf"\b{d}\b", text), text
 
@@ -608,7 +608,7 @@ def test_errors():
     with pytest.raises(I.InstructionError, match="direction"):
         I.make_instruction(3, "push_aside", objs, rng, target="apple", direction="up")
     with pytest.raises(I.InstructionError, match="split"):
-        I.make_instruction(3, "pick", objs, rng, target="apple", split="val")
+        I.make_instruction(3, "pick", objs, rng, target="apple", phrasing="val")
     with pytest.raises(I.InstructionError, match="door"):
         I.make_instruction(3, "open_door", objs, rng, target="apple")
     assert isinstance(I.InstructionError("x"), ValueError)
@@ -628,16 +628,14 @@ def test_no_unique_expression_raises():
 
 
 def test_phrasing_argument():
-    # The phrasing split can be passed positionally, as phrasing=, or by its older keyword split= (tasks.py).
+    # The phrasing split can be passed positionally or as phrasing= (tasks.py passes it positionally).
     objs = [at("cola can", 0.45, 0.1), at("apple", 0.5, -0.1)]
 
     def make(*args, **kw):
         return I.make_instruction(4, "pick", objs, np.random.default_rng(3), *args, target="apple", **kw)
 
-    assert make("test") == make(phrasing="test") == make(split="test") == make("test", split="test")
-    assert make() == make("train") == make(split="train")
+    assert make("test") == make(phrasing="test")
+    assert make() == make("train")
     assert make("test") != make("train")   # train and test templates are disjoint
-    with pytest.raises(I.InstructionError, match="disagree"):
-        make("test", split="train")
     with pytest.raises(I.InstructionError, match="phrasing split"):
         make("val")

@@ -47,7 +47,6 @@ from .skills import DOOR_SKILLS, LEVELS, REGISTRY, SKILLS, check_level, check_sk
 from .skills import get as skill_record
 
 PHRASINGS: tuple[str, ...] = ("train", "test")   # the phrasing split: which templates a task may use
-SPLITS = PHRASINGS                                # the older name, kept for callers that import it
 DIRECTIONS: tuple[str, ...] = ("left", "right")
 
 
@@ -547,21 +546,11 @@ def _finish(text: str, level: int) -> str:
     return text if level == 1 else text[:1].upper() + text[1:]
 
 
-def _phrasing(phrasing: str | None, split: str | None) -> str:
-    """The phrasing split, given as `phrasing` (positionally or by name) or by its older keyword `split`."""
-    if phrasing is not None and split is not None and phrasing != split:
-        raise InstructionError(f"phrasing={phrasing!r} and split={split!r} disagree; pass only phrasing")
-    value = phrasing if phrasing is not None else (split if split is not None else "train")
-    if value not in PHRASINGS:
-        raise InstructionError(f"phrasing split must be one of {PHRASINGS}, not {value!r}")
-    return value
-
-
 def make_instruction(level: int, skill: str, objects: Sequence[SceneObject], rng: np.random.Generator,
-                     phrasing: str | None = None, target: str | None = None, second: str | None = None,
-                     direction: str | None = None, *, split: str | None = None) -> str:
-    """One instruction. phrasing: 'train' (default) or held-out 'test' templates (`split=` is the older name
-    and still accepted); target: object name (None for door skills); second: object B for move_near;
+                     phrasing: str = "train", target: str | None = None, second: str | None = None,
+                     direction: str | None = None) -> str:
+    """One instruction. phrasing: 'train' (default) or held-out 'test' templates; target: object name (None for
+    door skills); second: object B for move_near;
     direction: 'left'|'right' for push_aside (must appear in the text). Raises InstructionError with a
     clear message for: unknown skill/level (use check_skill/check_level), a target or second object not in
     `objects` (message names the missing object and lists the scene's objects), missing target/second/direction
@@ -571,7 +560,8 @@ def make_instruction(level: int, skill: str, objects: Sequence[SceneObject], rng
         skill = check_skill(skill)
     except ValueError as e:
         raise InstructionError(str(e)) from None
-    phrasing = _phrasing(phrasing, split)
+    if phrasing not in PHRASINGS:
+        raise InstructionError(f"phrasing split must be one of {PHRASINGS}, not {phrasing!r}")
     # Arguments a skill does not use are refused rather than ignored: they usually mean a mixed-up call.
     record = skill_record(skill)
     if second is not None and not record.needs_second:
@@ -620,7 +610,7 @@ def make_instruction(level: int, skill: str, objects: Sequence[SceneObject], rng
     return _finish(template.format(**slots), level)
 
 
-__all__ = ["InstructionError", "SceneObject", "Expression", "TEMPLATES", "PHRASINGS", "SPLITS", "DIRECTIONS",
+__all__ = ["InstructionError", "SceneObject", "Expression", "TEMPLATES", "PHRASINGS", "DIRECTIONS",
            "INTENTS", "FUNCTION_PHRASES", "CATEGORY_PHRASES", "phrase_intents", "fits", "fitting_objects",
            "DOOR_NAMES", "door_phrases", "describe", "referring_expressions", "make_instruction", "template_counts",
            "slot_is_closed", "names_of", "mentions", "LEVELS", "SKILLS"]

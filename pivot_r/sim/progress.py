@@ -140,28 +140,37 @@ def current_index(env, plan: list) -> int:
     return 0
 
 
+def expert_rollout(env, seed: int, options: dict) -> tuple[np.ndarray, np.ndarray, dict]:
+    """Run the expert; return its labels, the current primitive these checks reported before each of its
+    actions, and the last info."""
+    from ..expert import Expert
+
+    _, info = env.reset(seed=seed, options=options)
+    expert = Expert(env)
+    expert.reset()
+    labels, reported, done = [], [], False
+    while not done:
+        action, index = expert.act()
+        labels.append(index)
+        reported.append(info["primitive_index"])
+        _, _, terminated, truncated, info = env.step(action)
+        done = terminated or truncated
+    return np.array(labels), np.array(reported), info
+
+
 def agreement(env, skills_, levels=(1, 2, 3, 4), episodes: int = 3, seed: int = 0) -> dict:
     """How often the current primitive from these checks equals the expert's own label, on successful demos."""
     from ..collect import episode_seed
-    from ..expert import Expert
 
     out = {}
     for skill in skills_:
         agree = steps = demos = 0
         for level in levels:
             for k in range(episodes):
-                _, info = env.reset(seed=episode_seed(seed, level, skill, k), options={"skill": skill, "level": level})
-                expert = Expert(env)
-                expert.reset()
-                labels, reported, done = [], [], False
-                while not done:
-                    action, index = expert.act()
-                    labels.append(index)
-                    reported.append(info["primitive_index"])
-                    _, _, terminated, truncated, info = env.step(action)
-                    done = terminated or truncated
+                labels, reported, info = expert_rollout(env, episode_seed(seed, level, skill, k),
+                                                        {"skill": skill, "level": level})
                 if info["success"]:
-                    agree += int((np.array(labels) == np.array(reported)).sum())
+                    agree += int((labels == reported).sum())
                     steps += len(labels)
                     demos += 1
         out[skill] = {"agreement": agree / max(steps, 1), "steps": steps, "demos": demos}

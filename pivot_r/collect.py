@@ -297,6 +297,8 @@ def collect(levels, skills, episodes: int, seed: int, out: str | Path, workers: 
         results = run_jobs(jobs, settings, workers)
         try:
             for job, demo in tqdm(results, total=len(jobs), desc="collect", unit="demo", disable=not progress):
+                if _INTERRUPTED:  # set by main()'s signal handler
+                    raise KeyboardInterrupt
                 for key, value in (("skill", job.skill), ("level", job.level)):
                     stats[key][value][0] += 1
                     stats[key][value][1] += int(demo.success)
@@ -355,9 +357,12 @@ _INTERRUPTED = False
 
 
 def _interrupt(signum, frame):
+    """Ctrl-C or kill: stop at the next episode boundary, where no library call is under way (an exception
+    raised inside MuJoCo's renderer or HDF5 can leave them unable to clean up). A second signal stops at once."""
     global _INTERRUPTED
-    _INTERRUPTED = True  # remembered: a library may turn the KeyboardInterrupt into an error of its own
-    raise KeyboardInterrupt
+    if _INTERRUPTED:
+        raise KeyboardInterrupt
+    _INTERRUPTED = True
 
 
 def _parser() -> argparse.ArgumentParser:

@@ -1,4 +1,4 @@
-"""Collect expert demonstrations into one HDF5 file, in parallel.
+r"""Collect expert demonstrations into one HDF5 file, in parallel.
 
     python -m pivot_r.collect --levels 1 2 3 4 --skills all --episodes-per-task 10 --seed 0 \
         --workers 2 --out data/miniwave.hdf5
@@ -393,6 +393,8 @@ def main(argv=None) -> int:
         check_arguments(args.levels, skills, args.episodes_per_task, args.variation, workers=args.workers,
                         noise=args.noise, valid_fraction=args.valid_fraction, image_size=args.image_size,
                         control_hz=args.control_hz, phrasing=args.phrasing, out=args.out, seed=args.seed)
+        if args.summary_json and (Path(args.summary_json).is_dir() or Path(args.summary_json).suffix != ".json"):
+            raise ValueError(f"--summary-json must name a .json file, not {args.summary_json!r}")
     except ValueError as e:
         p.error(str(e))
     # Ctrl-C and `kill` both clean up: no temporary file left, no workers left running. SIGINT is set

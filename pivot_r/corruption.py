@@ -34,6 +34,7 @@ import numpy as np
 import torch
 
 from . import data, dataset
+from .config import RESULTS_DIR
 
 OUTCOMES = ("detected", "raw_exception", "harmless", "silently_wrong")
 BLOCK = 4096
@@ -305,7 +306,7 @@ def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     p = argparse.ArgumentParser(prog="python -m pivot_r.corruption", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--out", default="data/results/corruption.json", help="where to write the JSON report")
+    p.add_argument("--out", default=str(RESULTS_DIR / "corruption.json"), help="where to write the JSON report")
     p.add_argument("--flips", type=int, default=30, help="seeds per flip attack")
     p.add_argument("--zero-blocks", type=int, default=None, help="at most this many zeroed blocks (default: all)")
     p.add_argument("--seed", type=int, default=0, help="seed of the flip offsets")

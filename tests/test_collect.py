@@ -76,6 +76,7 @@ BAD_CLI = [
     (["--control-hz", "1000"], "--control-hz: control_hz=1000.0 is faster than the physics"),
     (["--variation", "bogus"], "bogus"),
     (["--skills", "juggle"], "juggle"),
+    (["--summary-json", "/tmp"], "--summary-json must name a .json file"),
 ]
 
 

@@ -212,3 +212,12 @@ def test_image_left_is_the_robots_left_and_image_up_is_far():
             assert left[0] < 0 and abs(left[1]) < 0.5 * abs(left[0]), "robot's left is image left"
             assert far[1] < 0 and abs(far[0]) < 0.5 * abs(far[1]), "away from the robot is image up"
     env.close()
+
+
+def test_a_failed_reset_leaves_the_random_generator_as_it_was(fast_env):
+    fast_env.reset(seed=3, options={"skill": "pick", "level": 1})
+    state = fast_env.np_random.bit_generator.state
+    for bad in ({"phrasing": "val"}, {"skill": "fly"}, {"skill": "open_door", "target": "cola can"}):
+        with pytest.raises(ValueError):
+            fast_env.reset(seed=5, options=bad)
+        assert fast_env.np_random.bit_generator.state == state, bad

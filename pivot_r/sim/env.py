@@ -13,6 +13,7 @@ the current primitive of the skill's plan from simulator progress checks (`progr
 """
 from __future__ import annotations
 
+import copy
 import numbers
 from dataclasses import dataclass, field, replace
 
@@ -154,8 +155,16 @@ class MiniWaveEnv(gymnasium.Env):
 
     # ------------------------------------------------------------------------------------------- reset
     def reset(self, *, seed: int | None = None, options: dict | None = None):
+        # a reset that fails leaves the env as it was, its random generator included
+        saved = copy.deepcopy((self._np_random, self._np_random_seed))
+        try:
+            return self._reset(seed, dict(options or {}))
+        except BaseException:
+            self._np_random, self._np_random_seed = saved
+            raise
+
+    def _reset(self, seed: int | None, options: dict):
         super().reset(seed=seed)
-        options = dict(options or {})
         unknown = set(options) - {"level", "skill", "variation", "target", "objects", "task", "phrasing"}
         if unknown:
             raise ValueError(f"unknown reset option(s) {sorted(unknown)}; use level, skill, variation, target, "

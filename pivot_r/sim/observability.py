@@ -233,6 +233,8 @@ def main(argv=None) -> int:
     p.add_argument("--episodes", type=int, default=smoke_or(4, 1), help="expert demos per skill for occlusion")
     p.add_argument("--image-size", type=int, default=224)
     args = p.parse_args(argv)
+    if args.episodes < 1 or Path(args.out).is_dir():
+        p.error("--episodes must be >= 1 and --out must name a file")
     env = MiniWaveEnv(image_size=args.image_size)
     t0 = time.time()
     colours = measure_colours(env)

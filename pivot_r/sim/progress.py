@@ -192,6 +192,8 @@ def main(argv=None) -> int:
     p.add_argument("--control-hz", type=float, nargs="+", default=[10.0, 30.0])
     p.add_argument("--out", default=str(RESULTS_DIR / "progress_agreement.json"))
     args = p.parse_args(argv)
+    if args.episodes < 1 or Path(args.out).is_dir():
+        p.error("--episodes must be >= 1 and --out must name a file")
     result = {"command": "python -m pivot_r.sim.progress " + " ".join(sys.argv[1:] if argv is None else argv)}
     for hz in args.control_hz:
         env = MiniWaveEnv(render_obs=False, control_hz=hz)

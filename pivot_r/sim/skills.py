@@ -210,7 +210,7 @@ REGISTRY: tuple[Skill, ...] = (
                         'Release {t} and let it stand on the table.'),
               },
           }),
-    Skill("move_near", "grasp A and move it close to B", "A was moved and ends up less than 10 cm from B",
+    Skill("move_near", "grasp A and move it close to B", "A was moved, set down on the table and released less than 10 cm from B",
           lambda t, b, d: [P("close to", t), P("grasp", t), P("move up", t), P("close to", b), P("move down", t),
                            P("release", t)], _move_near_success, 14.0, needs_second=True,
           templates={

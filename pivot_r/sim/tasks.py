@@ -141,6 +141,8 @@ def sample_task(rng: np.random.Generator, level: int, skill: str, variation: str
     if phrasing not in ("train", "test"):
         raise ValueError(f"phrasing must be 'train' or 'test', not {phrasing!r}")
     door = skill in DOOR_SKILLS
+    if door and target not in (None, "door"):
+        raise ValueError(f"{skill!r} acts on the cabinet door: give no target (not {target!r})")
     if target is not None and not door:
         objs.get(target)
         if target not in eligible_targets(skill):

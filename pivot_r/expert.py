@@ -155,9 +155,6 @@ class Expert:
         pos, rot = self.env.object_pose(name)
         return objs.get(name), pos, float(np.arctan2(rot[1, 0], rot[0, 0]))
 
-    def _tallest(self, exclude: tuple[str, ...] = ()) -> float:
-        return self.env.tallest_top(exclude)
-
     @staticmethod
     def _push_dir(prim: prims.Primitive) -> np.ndarray:
         return skills.PUSH_DIRECTIONS[prim.direction]
@@ -201,7 +198,7 @@ class Expert:
         spec, pos, obj_yaw = self._obj(name)
         yaw = grasp.grasp_yaw(spec, obj_yaw, self._yaw())
         goal = [pos[0], pos[1], pos[2] - spec.height / 2 + grasp.grasp_height(spec)]
-        travel = max(self._tallest(), pos[2] + spec.height / 2) + self.cfg.clearance
+        travel = max(self.env.tallest_top(), pos[2] + spec.height / 2) + self.cfg.clearance
         yield from self._approach(goal, yaw, OPEN, travel)
 
     def _move_up(self, name: str):
@@ -209,7 +206,7 @@ class Expert:
         grip = self.env._grip_pose()[0]
         if self.env.task.skill == "move_near":  # carry high enough that the object clears every other one
             bottom_below_pads = grip[2] - (pos[2] - spec.height / 2)
-            z = max(grip[2] + 0.08, self._tallest(exclude=(name,)) + self.cfg.clearance + bottom_below_pads)
+            z = max(grip[2] + 0.08, self.env.tallest_top(exclude=(name,)) + self.cfg.clearance + bottom_below_pads)
         else:
             z = grip[2] + self.cfg.lift
         yield from self._move_to([grip[0], grip[1], z], self._yaw(), CLOSED, tol=0.01)
@@ -268,7 +265,7 @@ class Expert:
         goal = progress.push_start(self.env, prim.target, push.direction, skills.get(self.env.task.skill).push_high)
         d = self._push_dir(push)
         yaw = float(np.arctan2(d[1], d[0]))  # the closed fingers' wide side faces the push
-        travel = max(self._tallest(), goal[2]) + self.cfg.clearance
+        travel = max(self.env.tallest_top(), goal[2]) + self.cfg.clearance
         yield from self._approach(goal, yaw, CLOSED, travel)
 
     def _push(self, prim: prims.Primitive):
@@ -298,7 +295,7 @@ class Expert:
         angle = self.env.door_angle()
         goal = self._handle_at(angle)
         yaw = self._door_yaw(angle)
-        travel = max(self._tallest(), scene.HANDLE_TOP) + self.cfg.clearance + 0.01
+        travel = max(self.env.tallest_top(), scene.HANDLE_TOP) + self.cfg.clearance + 0.01
         yield from self._approach(goal, yaw, OPEN, travel)
 
     def _swing_door(self, open_it: bool):

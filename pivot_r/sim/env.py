@@ -377,11 +377,12 @@ class MiniWaveEnv(gymnasium.Env):
 
     def _info(self) -> dict:
         t = self.task
-        index = progress.current_index(self, self.plan)
+        m = self.measure()
+        index = progress.current_index(self, self.plan, m)
         return {
             "instruction": t.instruction, "skill": t.skill, "level": t.level, "target": t.target,
             "second": t.second, "direction": t.direction, "variation": t.variation, "phrasing": t.phrasing,
-            "success": skill_registry.success(t.skill, self.measure()), "objects": self.scene_objects(),
+            "success": skill_registry.success(t.skill, m), "objects": self.scene_objects(),
             # privileged (the simulator's own view of progress): for labels, the oracle parser, evaluation
             "plan": list(self.plan), "primitive_index": index, "primitive": self.plan[index],
             "door_angle": float(np.degrees(self.door_angle())), "table": t.table, "light": self.light().tolist(),

@@ -65,13 +65,12 @@ def push_start(env, name: str, direction: str, knock: bool) -> np.ndarray:
     return np.array([xy[0], xy[1], z])
 
 
-def _behind(env, name: str, direction: str, knock: bool) -> bool:
+def _behind(env, m, name: str, direction: str, knock: bool) -> bool:
     """The hand is behind the object, ready to push it or pushing it: in line with it, between its start
     position behind the object and touching it, at the push height (a knock's hand rises as it tips).
     Strict before the push (the approach ends here), looser once the object has begun to move or tip: a
     pushed object slides a little sideways, and a tipping one drops its centre."""
     d = PUSH_DIRECTIONS[direction]
-    m = env.measure()
     pushing = float((m.target.pos - m.target.start)[:2] @ d) > PUSH_BEGUN_M or m.target.tilt > TIP_BEGUN_DEG
     tol = BEHIND_M if pushing else IN_LINE_M
     rel = env.grip_pos() - push_start(env, name, direction, knock)
@@ -94,10 +93,10 @@ def beside_m(a: str, b: str) -> float:
     return max(0.075, objs.get(a).footprint_radius + objs.get(b).footprint_radius + BESIDE_GAP_M)
 
 
-def completed(env, plan: list, i: int) -> bool:
-    """Does primitive `plan[i]` hold as done, on what the simulator shows now?"""
+def completed(env, plan: list, i: int, m=None) -> bool:
+    """Does primitive `plan[i]` hold as done, on what the simulator shows now (`m`: env.measure(), if taken)?"""
     p, task, skill = plan[i], env.task, skills.get(env.task.skill)
-    m = env.measure()
+    m = env.measure() if m is None else m
     if i == len(plan) - 1:  # the last primitive is done when the skill is: lifted, placed, pushed, opened ...
         return skill.success(m)
     grip = env.grip_pos()
@@ -110,7 +109,7 @@ def completed(env, plan: list, i: int) -> bool:
             return _held(env, task.target) and gap < (NEAR_M if lowered else beside_m(task.target, task.second) + AT_SPOT_M)
         push = next((q for q in plan if q.name == "push"), None)
         if push is not None:
-            return _behind(env, p.target, push.direction, skill.push_high)
+            return _behind(env, m, p.target, push.direction, skill.push_high)
         return bool(np.linalg.norm(grip - _grasp_point(env, p.target)) < AT_GRASP_M) or _held(env, p.target)
     if p.name == "grasp":
         if p.target == "door handle":
@@ -132,10 +131,11 @@ def completed(env, plan: list, i: int) -> bool:
     raise ValueError(f"no completion check for primitive {p.name!r}")
 
 
-def current_index(env, plan: list) -> int:
+def current_index(env, plan: list, m=None) -> int:
     """Index of the current primitive: the one after the last completed one (the last when all are done)."""
+    m = env.measure() if m is None else m  # one measurement for every check of this step
     for i in range(len(plan) - 1, -1, -1):
-        if completed(env, plan, i):
+        if completed(env, plan, i, m):
             return min(i + 1, len(plan) - 1)
     return 0
 

@@ -91,19 +91,22 @@ def policy_view(point) -> np.ndarray:
     the pinhole projection of the policy camera, scaled by its distance to the look-at point. Up is away from the
     robot and left is the robot's left, the frame the instructions' spatial words use, so the words are judged on
     what the image shows: a tall object's centre leans toward the image's right, and this says by how much."""
+    right, up, back, dist = _policy_frame()
+    rel = np.asarray(point, float) - np.asarray(POLICY_CAMERA_POS)
+    return np.array([rel @ up, -(rel @ right)]) * dist / -float(rel @ back)
+
+
+@functools.lru_cache(maxsize=1)
+def _policy_frame() -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+    """The policy camera's right, up and back axes and its distance to the look-at point (fixed: computed once)."""
     xy = look_at_xyaxes(POLICY_CAMERA_POS, POLICY_CAMERA_LOOKAT)
     right, up = np.array(xy[:3]), np.array(xy[3:])
-    back = np.cross(right, up)
-    rel = np.asarray(point, float) - np.asarray(POLICY_CAMERA_POS)
-    depth = -float(rel @ back)
-    dist = float(np.linalg.norm(np.subtract(POLICY_CAMERA_POS, POLICY_CAMERA_LOOKAT)))
-    return np.array([rel @ up, -(rel @ right)]) * dist / depth
+    return right, up, np.cross(right, up), float(np.linalg.norm(np.subtract(POLICY_CAMERA_POS, POLICY_CAMERA_LOOKAT)))
 
 
 def policy_fovy() -> float:
     """Vertical field of view (degrees) that makes 7 patches span 7 * PATCH_METRES at the look-at distance."""
-    dist = float(np.linalg.norm(np.subtract(POLICY_CAMERA_POS, POLICY_CAMERA_LOOKAT)))
-    return float(np.degrees(2 * np.arctan(7 * PATCH_METRES / 2 / dist)))
+    return float(np.degrees(2 * np.arctan(7 * PATCH_METRES / 2 / _policy_frame()[3])))
 
 
 def franka_assets_dir() -> Path:

@@ -410,7 +410,7 @@ def main(argv=None) -> int:
             print("interrupted: no dataset was written", file=sys.stderr)
             return 130
         if isinstance(e, PoolError):  # CollectError, or a worker that died twice
-            print(f"collect: {e}", file=sys.stderr)
+            print(f"collect: {e}: nothing was written", file=sys.stderr)
             return 1
         raise
     if args.summary_json:

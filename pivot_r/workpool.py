@@ -29,8 +29,10 @@ class PoolError(RuntimeError):
 
 
 def say(message: str) -> None:
-    """A note on stderr that does not garble the progress bar."""
-    tqdm.write(f"collect: {message}", file=sys.stderr)  # beside the progress bar, not through it
+    """A note on stderr that does not garble the progress bar, named after the command that runs the pool."""
+    prog = os.path.basename(sys.argv[0]) if sys.argv and sys.argv[0] else "pivot_r"
+    prog = {"__main__.py": "pivot_r", "-c": "pivot_r"}.get(prog, prog.removesuffix(".py"))
+    tqdm.write(f"{prog}: {message}", file=sys.stderr)  # beside the progress bar, not through it
 
 
 def _test_kill_hook(index: int) -> None:
@@ -142,7 +144,7 @@ class OrderedPool:
         self.deaths[held] += 1
         job = self.jobs[held]
         if self.deaths[held] > 1:
-            raise PoolError(f"a worker died twice on {job}, {_death(process)}: giving up, nothing was written")
+            raise PoolError(f"a worker died twice on {job}, {_death(process)}: giving up")
         say(f"the worker running {job} died, {_death(process)}: retrying it once in a fresh worker")
         heapq.heappush(pending, held)
 
@@ -166,7 +168,7 @@ class OrderedPool:
                     try:
                         self._on_message(process, results)
                         continue
-                    except EOFError:  # the pipe closed, maybe halfway through a reply
+                    except (EOFError, ConnectionResetError):  # the pipe closed, maybe halfway through a reply
                         pass
                 elif process.is_alive():
                     continue

@@ -199,7 +199,8 @@ def test_a_worker_that_dies_twice_fails_the_run_and_writes_nothing(tmp_path):
                env={workpool.KILL_EPISODE_ENV: "1"}, timeout=180)  # a hang would raise TimeoutExpired
     assert res.returncode == 1, res.stderr[-3000:]
     job = col.make_jobs([1], ["pick"], 2, seed=0)[1]
-    assert (f"a worker died twice on episode (level=1, skill=pick, episode=1, seed={job.seed})" in res.stderr), \
+    assert (f"a worker died twice on episode (level=1, skill=pick, episode=1, seed={job.seed})" in res.stderr
+            and "nothing was written" in res.stderr), \
         res.stderr[-3000:]
     assert list(tmp_path.iterdir()) == [], f"left behind: {list(tmp_path.iterdir())}"
     assert time.time() - t0 < 180

@@ -1,0 +1,267 @@
+"""Closed-loop evaluation (`pivot_r.evaluate`), run with real policies in the real simulator.
+
+The policies are the scripted expert in closed loop (privileged, an upper bound: it must score what it
+scored when collecting) and the all-zero action (a lower bound), so the harness must tell them apart.
+"""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from pivot_r import workpool
+from pivot_r.collect import OutputLock, episode_seed
+from pivot_r.evaluate import (LOG_NAME, RESULTS_NAME, TIMING_FIELDS, EvalConfig, EvaluationError, evaluate,
+                              generalization_table, main, main_table, make_episode_jobs, open_log, read_log,
+                              training_data)
+from pivot_r.expert_policy import ExpertPolicy, ZeroPolicy
+from pivot_r.sim.skills import SKILLS
+
+ROOT = Path(__file__).resolve().parent.parent
+SMALL = dict(levels=(1, 2), episodes=8, image_size=64, progress=False)  # every skill once per level
+ZERO_SKILLS = ("pick", "place", "push_front", "knock_over")
+
+
+def episodes(out) -> list[dict]:
+    """The log's episode records, in file order (duplicates kept, so tests can count them)."""
+    lines = (Path(out) / LOG_NAME).read_text().splitlines()
+    return [json.loads(line) for line in lines[1:]]
+
+
+def outcome(record: dict) -> dict:
+    """A record without what depends on the machine (timings)."""
+    return {k: v for k, v in record.items() if k not in TIMING_FIELDS}
+
+
+@pytest.fixture(scope="module")
+def expert_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("eval") / "expert"
+    return out, evaluate(ExpertPolicy, out, workers=1, replays=True, **SMALL)
+
+
+@pytest.fixture(scope="module")
+def zero_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("eval") / "zeros"
+    return out, evaluate(ZeroPolicy, out, workers=1, replays=True, skills=ZERO_SKILLS,
+                         **{**SMALL, "episodes": 4})
+
+
+def test_results_shape(expert_run, zero_run):
+    out, s = expert_run
+    assert set(s["success"]) == {"level_1", "level_2", "mean"}
+    assert s["per_level"]["1"]["episodes"] == s["per_level"]["2"]["episodes"] == 8
+    assert {k: v["episodes"] for k, v in s["per_skill"].items()} == {k: 2 for k in SKILLS}  # spread evenly
+    assert s["episodes"] == 16 and s["episodes_per_level"] == 8 and s["phrasing"] == "test"
+    assert s["parser"]["name"] == "oracle" and s["parser"]["privileged"] and "upper bound" in s["parser"]["note"]
+    assert s["policy"] == {"name": "expert", "id": "pivot_r.expert_policy.ExpertPolicy", "privileged": True}
+    assert zero_run[1]["policy"]["privileged"] is False
+    for part in ("policy", "sim", "parser"):
+        t = s["ms_per_step"][part]
+        assert t["n"] == s["steps"] and 0 <= t["p50"] <= t["p95"], (part, t)
+    assert s["ms_per_step"]["sim"]["mean"] > s["ms_per_step"]["policy"]["mean"]  # the expert is cheap, MuJoCo is not
+    assert s["ms_per_step"]["policy_modules"]["step"]["n"] == s["steps"]          # the policy's own timings
+    assert json.loads((out / RESULTS_NAME).read_text()) == json.loads(json.dumps(s))
+    records = episodes(out)
+    assert len(records) == 16 and len({r["key"] for r in records}) == 16
+    for r in records:
+        assert {"seed", "level", "skill", "instruction", "success", "steps", "parser_failures"} <= set(r)
+        assert r["steps"] == len(r["ms"]["policy"]) and r["parser_failures"] == 0
+
+
+def test_the_harness_tells_the_expert_from_zeros(expert_run, zero_run):
+    # the expert kept 412 of 416 demos when collecting (data/results/expert_success.json): ~99 %
+    expert, zeros = expert_run[1], zero_run[1]
+    assert expert["success"]["mean"] >= 87.5, expert["per_skill"]
+    assert zeros["success"]["mean"] <= 25.0, zeros["per_skill"]
+    assert expert["success"]["mean"] - zeros["success"]["mean"] >= 70
+
+
+def test_replays_of_a_success_and_a_failure(expert_run, zero_run):
+    success = expert_run[1]["replays"]["success"]
+    assert success["matches_log"] and Path(success["path"]).read_text().startswith("<!DOCTYPE html>")
+    assert expert_run[1]["replays"]["failure"] is None  # the expert did not fail here: nothing to show
+    failure = zero_run[1]["replays"]["failure"]
+    assert failure["matches_log"] and "MeshCat" in Path(failure["path"]).read_text()
+
+
+def test_tables(expert_run, zero_run):
+    table = main_table({"expert": expert_run[0], "zeros": zero_run[1]}, preset="smoke", command="make demo")
+    assert set(table) == {"preset", "parser", "parser_privileged", "command", "models"}
+    assert table["parser"] == "oracle" and table["parser_privileged"] is True
+    row = table["models"]["expert"]
+    assert set(row) == {"level_1", "level_2", "mean", "ms_per_step", "episodes_per_level"}
+    assert row["mean"] == expert_run[1]["success"]["mean"] and row["episodes_per_level"] == 8
+    general = generalization_table({"expert": {"seen": expert_run[1]}}, preset="smoke", command="x")
+    assert general["models"]["expert"]["seen"] == general["models"]["expert"]["mean"] == row["mean"]
+    with pytest.raises(ValueError, match="evaluated 'seen'"):
+        generalization_table({"expert": {"unseen_table": expert_run[1]}}, preset="smoke", command="x")
+    other = {**zero_run[1], "parser": {"name": "grounded", "privileged": False}}
+    with pytest.raises(ValueError, match="one parser"):
+        main_table({"expert": expert_run[1], "zeros": other}, preset="smoke", command="x")
+
+
+def test_same_seed_same_episodes_whatever_the_workers(expert_run, tmp_path):
+    s = evaluate(ExpertPolicy, tmp_path / "w2", workers=2, **{**SMALL, "levels": (1,)})
+    again = {r["key"]: outcome(r) for r in episodes(tmp_path / "w2")}
+    first = {r["key"]: outcome(r) for r in episodes(expert_run[0]) if r["level"] == 1}
+    assert again == first and s["workers"] == 2
+    seeds = [j.seed for j in make_episode_jobs((1, 2), SKILLS, 8, 10_000)]
+    assert len(set(seeds)) == 16
+    assert not set(seeds) & {j.seed for j in make_episode_jobs((1, 2), SKILLS, 8, 10_001)}
+
+
+def _cli(out, *extra) -> list[str]:
+    return [sys.executable, "-m", "pivot_r.evaluate", "--policy", "expert", "--levels", "1", "2", "--episodes", "8",
+            "--image-size", "64", "--workers", "2", "--out", str(out), *extra]
+
+
+def _wait_for_records(out, n: int, proc, timeout: float = 90.0) -> int:
+    deadline = time.time() + timeout
+    while time.time() < deadline:
+        log = Path(out) / LOG_NAME
+        count = len(log.read_text().splitlines()) - 1 if log.exists() else 0
+        if count >= n:
+            return count
+        assert proc.poll() is None, proc.communicate()
+        time.sleep(0.05)
+    raise AssertionError(f"fewer than {n} episodes logged in {timeout} s")
+
+
+def test_resume_after_the_run_is_killed(expert_run, tmp_path):
+    out = tmp_path / "cli"
+    env = {**os.environ, "PIVOT_R_SMOKE": "1", "MUJOCO_GL": "egl"}
+    sessions = []
+    try:
+        # 1. SIGKILL the whole run: no clean-up at all, its workers are orphaned mid-episode
+        first = subprocess.Popen(_cli(out), cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                 start_new_session=True)
+        sessions.append(first.pid)
+        _wait_for_records(out, 2, first)
+        first.kill()
+        first.wait()
+        killed_at = len(episodes(out))
+        assert killed_at < 16
+        # 2. restart at once (the orphans are still finishing their episodes), then SIGTERM it: it stops at the
+        #    next finished episode and says how to resume
+        second = subprocess.Popen(_cli(out), cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                  start_new_session=True)
+        sessions.append(second.pid)
+        _wait_for_records(out, killed_at + 2, second)
+        second.send_signal(signal.SIGTERM)
+        _, err = second.communicate(timeout=120)
+        assert second.returncode == 130 and "run the same command again to resume" in err.decode()
+        stopped_at = len(episodes(out))
+        # 3. the same command finishes the rest
+        third = subprocess.run(_cli(out), cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
+        assert third.returncode == 0, third.stderr
+        assert "success_mean=" in third.stdout.splitlines()[-1]
+    finally:
+        for pid in sessions:  # any orphan of the killed run still alive (it logs nothing, see evaluate)
+            try:
+                os.killpg(pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+    records = episodes(out)
+    assert len(records) == 16 and len({r["key"] for r in records}) == 16  # nothing lost, nothing twice
+    assert {r["key"]: outcome(r) for r in records} == {r["key"]: outcome(r) for r in episodes(expert_run[0])}
+    results = json.loads((out / RESULTS_NAME).read_text())
+    assert results["resumed_episodes"] == stopped_at and results["success"] == expert_run[1]["success"]
+    assert results["command"].startswith("python -m pivot_r.evaluate --policy expert")
+
+
+def test_a_killed_worker_is_retried_with_the_same_results(expert_run, tmp_path, monkeypatch):
+    marker = tmp_path / "killed-once"
+    monkeypatch.setenv(workpool.KILL_EPISODE_ENV, "1")
+    monkeypatch.setenv(workpool.KILL_MARKER_ENV, str(marker))
+    evaluate(ExpertPolicy, tmp_path / "retry", workers=2, **{**SMALL, "levels": (2,), "episodes": 3})
+    assert marker.exists()  # a worker really was SIGKILLed on the second episode
+    records = {r["key"]: outcome(r) for r in episodes(tmp_path / "retry")}
+    assert records == {k: outcome(r) for r in episodes(expert_run[0]) if (k := r["key"]) in records}
+    assert len(records) == 3
+
+
+def test_a_worker_that_keeps_dying_is_a_clear_error_not_a_hang(tmp_path):
+    env = {**os.environ, "PIVOT_R_SMOKE": "1", "MUJOCO_GL": "egl", workpool.KILL_EPISODE_ENV: "0"}
+    res = subprocess.run(_cli(tmp_path / "dead"), cwd=ROOT, env=env, capture_output=True, text=True,
+                         timeout=180)  # a hang raises TimeoutExpired
+    assert res.returncode == 1
+    assert "evaluate: a worker died twice on episode (level=1, skill=pick" in res.stderr
+    assert "signal SIGKILL" in res.stderr
+
+
+def test_seeds_of_the_training_dataset_are_refused(small_dataset, tmp_path, capsys):
+    # small_dataset was collected with --seed 3 over levels 1-2, pick and push_front, one episode each
+    data = training_data(small_dataset)
+    assert episode_seed(3, 1, "pick", 0) in data.seeds
+    with pytest.raises(ValueError, match="seeds that the training dataset .* holds"):
+        evaluate(ExpertPolicy, tmp_path / "clash", levels=(1,), skills=("pick",), episodes=1, seed=3,
+                 dataset=small_dataset, progress=False)
+    assert not (tmp_path / "clash").exists()  # refused before anything was written
+    with pytest.raises(EvaluationError, match="re-collected"):
+        training_data(small_dataset, content_id="0" * 32)
+    # a checkpoint names its dataset: the command line refuses the clash before it needs the model
+    import torch
+
+    ckpt = tmp_path / "last.pt"
+    torch.save({"model": "pivot_r", "control_hz": 10.0,
+                "dataset": {"path": str(small_dataset), "content_id": data.content_id}}, ckpt)
+    with pytest.raises(SystemExit) as exit_:
+        main(["--ckpt", str(ckpt), "--levels", "1", "--skills", "pick", "--episodes", "1", "--seed", "3",
+              "--out", str(tmp_path / "cli")])
+    assert exit_.value.code == 2 and "holds (episode (level=1, skill=pick" in capsys.readouterr().err
+    torch.save({"model": "pivot_r"}, ckpt)
+    with pytest.raises(SystemExit):
+        main(["--ckpt", str(ckpt), "--out", str(tmp_path / "cli")])
+    assert "lacks control_hz, dataset" in capsys.readouterr().err
+
+
+def test_a_log_of_another_run_is_refused(expert_run):
+    out = expert_run[0]
+    with pytest.raises(EvaluationError, match=r"different evaluation \(policy: log 'pivot_r.expert_policy"):
+        evaluate(ZeroPolicy, out, **SMALL)
+    with pytest.raises(EvaluationError, match="seed: log 10000, this run 7"):
+        evaluate(ExpertPolicy, out, seed=7, **SMALL)
+    with OutputLock(out / LOG_NAME):
+        with pytest.raises(EvaluationError, match="another evaluation is writing"):
+            evaluate(ExpertPolicy, out, **SMALL)
+
+
+def test_a_torn_last_line_is_cut_off_and_a_damaged_one_refused(tmp_path):
+    log = tmp_path / LOG_NAME
+    header = EvalConfig(levels=(1,), episodes=1).identity("p")
+    assert open_log(log, header) == {}
+    good = log.read_bytes() + b'{"key": "1/pick/0", "success": true}\n'
+    log.write_bytes(good + b'{"key": "1/pla')          # a write cut off by a crash
+    assert list(open_log(log, header)) == ["1/pick/0"]
+    assert log.read_bytes() == good                    # the next record starts on its own line
+    log.write_bytes(good + b"garbage\n" + b'{"key": "1/place/0"}\n')
+    with pytest.raises(EvaluationError, match="line 3 is not JSON"):
+        read_log(log)
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    ({"parser": "gpt"}, "unknown parser 'gpt'; choose one of: oracle, grounded"),
+    ({"variation": "dark"}, "unknown variation 'dark'"),
+    ({"levels": (5,)}, "unknown instruction level 5"),
+    ({"skills": ("fly",)}, "unknown skill 'fly'"),
+    ({"episodes": 0}, "--episodes .* must be an integer >= 1, not 0"),
+    ({"workers": 0}, "--workers must be an integer >= 1"),
+    ({"seed": -1}, "--seed must be an integer >= 0"),
+])
+def test_bad_arguments_are_refused(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        EvalConfig(**kwargs)
+
+
+def test_grounded_parser_runs_in_the_loop(tmp_path):
+    pytest.importorskip("pivot_r.vlm.grounded", reason="the grounded parser has not landed yet")
+    s = evaluate(ExpertPolicy, tmp_path / "grounded", parser="grounded", levels=(2,), episodes=2, image_size=64,
+                 progress=False)
+    assert s["parser"]["name"] == "grounded" and not s["parser"]["privileged"]
+    assert s["ms_per_step"]["parser"]["n"] == s["steps"] and s["parser_errors"] == 0

@@ -221,3 +221,17 @@ def test_a_failed_reset_leaves_the_random_generator_as_it_was(fast_env):
         with pytest.raises(ValueError):
             fast_env.reset(seed=5, options=bad)
         assert fast_env.np_random.bit_generator.state == state, bad
+
+
+def test_torch_compiler_imports_after_rendering():
+    """Mesa's llvmpipe and Triton each bring an LLVM: Triton imported after a render context crashed the process
+    (transformers imports it lazily when it loads a model). `sim.gl` orders them; run it in a fresh process."""
+    import subprocess
+    import sys
+
+    code = ("from pivot_r.sim.env import MiniWaveEnv\n"
+            "env = MiniWaveEnv(); env.reset(seed=0)\n"
+            "import torch._dynamo\n"
+            "print('ok')")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0 and res.stdout.strip() == "ok", res.stderr[-2000:]

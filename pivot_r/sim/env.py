@@ -22,7 +22,7 @@ import mujoco
 import numpy as np
 from gymnasium import spaces
 
-from . import grasp, ik, objects as objs, progress, scene, tasks
+from . import gl, grasp, ik, objects as objs, progress, scene, tasks
 from . import skills as skill_registry
 from .skills import SKILLS
 
@@ -406,7 +406,7 @@ class MiniWaveEnv(gymnasium.Env):
         if not self.cfg.render_obs:
             return np.zeros((s, s, 3), np.uint8)
         if self._renderer is None:
-            self._renderer = mujoco.Renderer(self.model, s, s)
+            self._renderer = gl.renderer(self.model, s, s)
             self._policy_opt = _policy_option()
         self._renderer.update_scene(self.data, camera=camera, scene_option=self._policy_opt)
         return self._renderer.render().copy()
@@ -416,7 +416,7 @@ class MiniWaveEnv(gymnasium.Env):
         if self._picture_renderer is None or (self._picture_renderer.width, self._picture_renderer.height) != (width, height):
             if self._picture_renderer is not None:
                 self._picture_renderer.close()
-            self._picture_renderer = mujoco.Renderer(self.model, height, width)
+            self._picture_renderer = gl.renderer(self.model, height, width)
         self._picture_renderer.update_scene(self.data, camera=camera, scene_option=_picture_option())
         return self._picture_renderer.render().copy()
 

@@ -24,7 +24,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from . import objects as objs
+from . import gl, objects as objs
 
 # Hue bands (degrees) for the catalogue's colour words. White is told by low saturation; pink is a
 # light, moderately saturated red-magenta, so it is told from red by saturation and hue together.
@@ -78,7 +78,7 @@ class Segmenter:
     def __init__(self, env, camera: str = "policy"):
         self.env, self.camera = env, camera
         s = env.cfg.image_size
-        self.renderer = mujoco.Renderer(env.model, s, s)
+        self.renderer = gl.renderer(env.model, s, s)
         self.renderer.enable_segmentation_rendering()
         self.option = env.policy_scene_option()
 

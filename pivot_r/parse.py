@@ -115,8 +115,8 @@ def primitive_accuracy(parser, env, level: int, cfg: ParseEvalConfig, latencies:
     return {"primitive_acc": 100 * right / max(asked, 1), "primitive_steps": asked}
 
 
-def measure(parser_name: str, cfg: ParseEvalConfig, **parser_kwargs) -> dict:
-    """One parser's entry of parsing.json."""
+def measure(parser_name: str, cfg: ParseEvalConfig, progress: bool = True, **parser_kwargs) -> dict:
+    """One parser's entry of parsing.json (`progress=False`: no progress bar, e.g. in a notebook)."""
     from .sim.env import MiniWaveEnv
     from .vlm import make_parser
 
@@ -125,7 +125,7 @@ def measure(parser_name: str, cfg: ParseEvalConfig, **parser_kwargs) -> dict:
     latencies: list[float] = []
     levels = {}
     total = len(cfg.levels) * (cfg.episodes + cfg.rollouts)
-    with tqdm(total=total, desc=f"parse {parser_name}", unit="episode") as bar:
+    with tqdm(total=total, desc=f"parse {parser_name}", unit="episode", disable=not progress) as bar:
         for level in cfg.levels:
             row = instruction_accuracy(parser, env, level, cfg, latencies, bar)
             row.update(primitive_accuracy(parser, env, level, cfg, latencies, bar))

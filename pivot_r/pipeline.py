@@ -1,0 +1,160 @@
+"""The whole world-model run, resumable across sessions: `python -m pivot_r.pipeline --preset cpu`.
+
+    collect   the dataset (>= 50 demos per skill and level, 224 px, 10 Hz, training phrasings)
+    pretrain  SimCLIP on MiniWave frames (captions + dense simulator targets), the frozen image encoder
+    probe     does the frozen encoder see where things are? (data/results/encoder_probe.json)
+    train     PIVOT-R and the three baselines on the same cached features, data and budget
+    evaluate  closed loop, held-out seeds and phrasings: levels 1-4 (main table) and levels 2-4 under each
+              variation (generalisation table)
+    tables    data/results/main_table.json and generalization.json
+
+Every stage is a command of its own (printed before it runs, so any stage can be rerun by hand) and each one
+resumes: the dataset is skipped once written, pretraining and training continue from their saved state,
+evaluation from its per-episode log. Run the same command again after an interruption. `--dry-run` prints the
+commands only; `--stages` picks some.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import shlex
+import subprocess
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from .config import DATA_DIR, RESULTS_DIR
+
+MODELS = ("pivot_r", "rt1", "bcz", "gr1")
+VARIATIONS = ("seen", "unseen_table", "changing_light", "more_distractors")
+STAGES = ("collect", "pretrain", "probe", "train", "evaluate", "tables")
+
+
+@dataclass
+class RunConfig:
+    preset: str = "cpu"
+    dataset: Path = DATA_DIR / "miniwave.hdf5"
+    episodes_per_task: int = 55       # per skill and level; the expert keeps >= 52 of them (README)
+    encoder: str = "simclip"
+    pretrain_minutes: float = 45.0
+    parser: str = "oracle"
+    eval_episodes: int = 50           # per level (main table) and per variation and level (generalisation)
+    eval_seed: int = 10_000
+    workers: int = 2
+    models: tuple[str, ...] = MODELS
+    variations: tuple[str, ...] = VARIATIONS
+    python: list[str] = field(default_factory=lambda: [sys.executable])
+
+    @property
+    def checkpoints(self) -> Path:
+        return DATA_DIR / "checkpoints" / self.preset
+
+    @property
+    def evals(self) -> Path:
+        return RESULTS_DIR / "eval" / self.preset
+
+    def ckpt(self, model: str) -> Path:
+        return self.checkpoints / model / "last.pt"
+
+    def eval_dir(self, model: str, variation: str) -> Path:
+        return self.evals / f"{model}-{self.parser}" / variation
+
+
+def commands(cfg: RunConfig) -> dict[str, list[list[str]]]:
+    """The command lines of every stage, in order."""
+    py = [*cfg.python, "-m"]
+    simclip = DATA_DIR / "checkpoints" / "simclip.pt"
+    out: dict[str, list[list[str]]] = {s: [] for s in STAGES}
+    if not cfg.dataset.exists():
+        out["collect"].append([*py, "pivot_r.collect", "--levels", "1", "2", "3", "4", "--skills", "all",
+                               "--episodes-per-task", str(cfg.episodes_per_task), "--seed", "0", "--workers",
+                               str(cfg.workers), "--image-size", "224", "--out", str(cfg.dataset)])
+    if cfg.encoder == "simclip":
+        out["pretrain"].append([*py, "pivot_r.encoders.pretrain", "--minutes", f"{cfg.pretrain_minutes:g}",
+                                "--out", str(simclip), "--resume"])
+    if not (RESULTS_DIR / "encoder_probe.json").exists():
+        out["probe"].append([*py, "pivot_r.encoders.probe", "--encoders", cfg.encoder, f"{cfg.encoder}:random",
+                             "--default", cfg.encoder])
+    torchrun = [*cfg.python, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", str(cfg.workers)]
+    for m in cfg.models:
+        out["train"].append([*torchrun, "-m", "pivot_r.train", "--model", m, "--preset", cfg.preset, "--dataset",
+                             str(cfg.dataset), "--image-encoder", cfg.encoder, "--out", str(cfg.ckpt(m).parent),
+                             "--resume"])
+    for m in cfg.models:
+        for variation, levels in [("seen", ["1", "2", "3", "4"])] + [(v, ["2", "3", "4"]) for v in cfg.variations
+                                                                     if v != "seen"]:
+            out["evaluate"].append([*py, "pivot_r.evaluate", "--ckpt", str(cfg.ckpt(m)), "--levels", *levels,
+                                    "--episodes", str(cfg.eval_episodes), "--parser", cfg.parser, "--variation",
+                                    variation, "--seed", str(cfg.eval_seed), "--workers", str(cfg.workers),
+                                    "--out", str(cfg.eval_dir(m, variation)), "--replays"])
+    return out
+
+
+def write_tables(cfg: RunConfig, command: str) -> tuple[Path, Path]:
+    """main_table.json from the level 1-4 runs under `seen`, generalization.json from levels 2-4 under each
+    variation (`seen` is then its levels 2-4 only, as in the paper)."""
+    from .evaluate import generalization_table, load_summary, main_table
+
+    runs = {m: cfg.eval_dir(m, "seen") for m in cfg.models}
+    table = main_table(runs, cfg.preset, command)
+    gen_runs = {m: {v: _levels(load_summary(cfg.eval_dir(m, v)), (2, 3, 4)) for v in cfg.variations}
+                for m in cfg.models}
+    gen = generalization_table(gen_runs, cfg.preset, command)
+    paths = RESULTS_DIR / "main_table.json", RESULTS_DIR / "generalization.json"
+    for path, payload in zip(paths, (table, gen)):
+        path.write_text(json.dumps(payload, indent=1) + "\n")
+    return paths
+
+
+def _levels(summary: dict, levels) -> dict:
+    """A summary's success restricted to some levels (the `seen` run also has level 1)."""
+    keep = [lv for lv in summary["levels"] if lv in levels]
+    success = {f"level_{lv}": summary["success"][f"level_{lv}"] for lv in keep}
+    rates = [v for v in success.values() if v is not None]
+    success["mean"] = round(sum(rates) / len(rates), 2) if rates else None
+    return {**summary, "levels": keep, "success": success}
+
+
+def main(argv=None) -> int:
+    d = RunConfig()
+    p = argparse.ArgumentParser(prog="python -m pivot_r.pipeline", description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split("\n\n", 1)[1])
+    p.add_argument("--preset", default=d.preset, choices=["cpu", "smoke", "paper"])
+    p.add_argument("--dataset", type=Path, default=d.dataset)
+    p.add_argument("--parser", default=d.parser, choices=["oracle", "grounded"])
+    p.add_argument("--pretrain-minutes", type=float, default=d.pretrain_minutes)
+    p.add_argument("--eval-episodes", type=int, default=d.eval_episodes)
+    p.add_argument("--models", nargs="+", default=list(d.models), choices=MODELS)
+    p.add_argument("--stages", nargs="+", default=list(STAGES), choices=STAGES)
+    p.add_argument("--dry-run", action="store_true", help="print the commands, run nothing")
+    args = p.parse_args(argv)
+    if args.eval_episodes < 1 or args.pretrain_minutes <= 0:
+        p.error("--eval-episodes must be >= 1 and --pretrain-minutes > 0")
+    cfg = RunConfig(preset=args.preset, dataset=args.dataset, parser=args.parser,
+                    pretrain_minutes=args.pretrain_minutes, eval_episodes=args.eval_episodes,
+                    models=tuple(args.models))
+    command = "python -m pivot_r.pipeline " + " ".join(sys.argv[1:] if argv is None else argv)
+    plan = commands(cfg)
+    for stage in STAGES:
+        if stage not in args.stages:
+            continue
+        if stage == "tables":
+            print(f"[pipeline] tables: {RESULTS_DIR / 'main_table.json'}, {RESULTS_DIR / 'generalization.json'}",
+                  flush=True)
+            if not args.dry_run:
+                write_tables(cfg, command)
+            continue
+        for cmd in plan[stage]:
+            print(f"[pipeline] {stage}: {shlex.join(cmd)}", flush=True)
+            if args.dry_run:
+                continue
+            rc = subprocess.call(cmd)
+            if rc != 0:
+                print(f"[pipeline] {stage} stopped with exit status {rc}; fix it and run the same command again "
+                      "(every finished step is kept)", file=sys.stderr)
+                return rc
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,252 @@
+"""Figures and tables for notebook 03 (primitive parsing): where each parser's target is in a picture, how a
+parser's current primitive follows the simulator's along a rollout, the accuracy per level of
+`data/results/parsing.json`, and what the reply reader makes of a list of model replies.
+
+Marks are drawn where the object stands in the scene (its `info["objects"]` position, the door handle's site for
+the door), projected with the camera's own pinhole model (`plots.project`), so a mark lands on the object the
+parser named, not on a guess of where it might be drawn.
+"""
+from __future__ import annotations
+
+from typing import Mapping, Sequence
+
+import matplotlib.patheffects as pe
+import matplotlib.pyplot as plt
+from matplotlib.lines import Line2D
+import numpy as np
+import pandas as pd
+
+from ..primitives import Primitive
+from . import plots
+
+DOOR_NAMES = ("door", "door handle")
+METRICS: dict[str, str] = {"skill_acc": "skill", "target_acc": "target", "primitive_acc": "current primitive"}
+# One look per parser, the same in every figure: a ring for the truth and thin line markers for the parsers,
+# so the object under a mark stays visible. Parsers not listed get a tab10 colour.
+STYLES: dict[str, dict] = {
+    "oracle": dict(marker="o", color="#2ca02c", size=520, label="oracle (privileged)"),
+    "grounded": dict(marker="x", color="#ff7f0e", size=130, label="grounded"),
+    "smollm": dict(marker="+", color="#e377c2", size=220, label="smollm"),
+    "hf-vlm": dict(marker="1", color="#17becf", size=220, label="hf-vlm"),
+}
+_STROKE = [pe.withStroke(linewidth=4.5, foreground="black")]
+
+
+def _style(key: str, i: int) -> dict:
+    if key in STYLES:
+        return STYLES[key]
+    return dict(marker="x", color=plt.get_cmap("tab10").colors[(i + 4) % 10], size=130, label=key)
+
+
+def target_point(env, name: str, objects: Sequence[dict] | None = None) -> np.ndarray:
+    """The world point to mark for a target name: the object's position as `objects` (the env's
+    `info["objects"]`) gives it, else the simulator's; the handle's site for "door" and "door handle"."""
+    if name in DOOR_NAMES:
+        return env.unwrapped.handle_pos()
+    for o in objects or ():
+        if o["name"] == name:
+            return np.asarray(o["position"], float)
+    names = list(env.unwrapped.task.object_names)
+    if name not in names:
+        raise ValueError(f"{name!r} is no object of this scene; its objects are: {', '.join(names)}, door")
+    return env.unwrapped.object_pose(name)[0]
+
+
+def mark_targets(ax, env, targets: Mapping[str, str | None], camera: str = "policy",
+                 objects: Sequence[dict] | None = None, legend: bool = True) -> dict[str, np.ndarray]:
+    """Mark each parser's target (`targets`: parser name -> object name, None for "no answer") on the image
+    of `camera` already shown in `ax`. Returns the pixel each mark was drawn at."""
+    if not ax.images:
+        raise ValueError("mark_targets draws on an image: call ax.imshow(...) first")
+    h, w = ax.images[0].get_array().shape[:2]
+    drawn, handles = {}, []
+    for i, (key, name) in enumerate(targets.items()):
+        s = _style(key, i)
+        ring = s["marker"] == "o"
+        # legend entries at one size: a ring as large as the one drawn would cover its own label
+        handles.append(Line2D([], [], marker=s["marker"], ls="none", markersize=8, markeredgewidth=2,
+                              color=s["color"], markerfacecolor="none" if ring else s["color"],
+                              label=f"{s['label']}: {name if name else 'no answer'}"))
+        if name is None:
+            continue
+        uv = plots.project(env.unwrapped, target_point(env, name, objects), camera, w, h)[0]
+        # a ring is drawn hollow; line markers ("x", "+") take the colour as their line colour
+        kw = dict(facecolors="none", edgecolors=s["color"]) if ring else dict(color=s["color"])
+        ax.scatter([uv[0]], [uv[1]], marker=s["marker"], s=s["size"], linewidths=2.2, zorder=5 + i,
+                   **kw).set_path_effects(_STROKE)
+        drawn[key] = uv
+    ax.set_xlim(-0.5, w - 0.5)
+    ax.set_ylim(h - 0.5, -0.5)
+    if legend:
+        ax.legend(handles=handles, fontsize=7, loc="upper left", bbox_to_anchor=(0.0, -0.01), frameon=False)
+    return drawn
+
+
+def label_objects(ax, env, objects: Sequence[dict], camera: str = "policy", fontsize: float = 7) -> None:
+    """Write each object's name where it stands in the image shown in `ax`."""
+    h, w = ax.images[0].get_array().shape[:2]
+    for o in objects:
+        u, v = plots.project(env.unwrapped, np.asarray(o["position"], float), camera, w, h)[0]
+        ax.text(u, v, o["name"], color="white", fontsize=fontsize, ha="center", va="center",
+                path_effects=plots._OUTLINE)
+
+
+def tag_targets(ax, env, tags: Mapping[str, str | None], camera: str = "policy",
+                objects: Sequence[dict] | None = None, fontsize: float = 7) -> dict[str, list[str]]:
+    """Point at each tagged target (`tags`: tag -> object name, None for none) in the image shown in `ax`; tags
+    naming the same object share one label ("#1 #4"), so none hides another. Returns object -> its tags."""
+    h, w = ax.images[0].get_array().shape[:2]
+    by_object: dict[str, list[str]] = {}
+    for tag, name in tags.items():
+        if name is not None:
+            by_object.setdefault(name, []).append(tag)
+    for name, which in by_object.items():
+        u, v = plots.project(env.unwrapped, target_point(env, name, objects), camera, w, h)[0]
+        below = v < 0.15 * h                          # near the top edge the label goes under the object
+        ax.annotate(" ".join(which), xy=(u, v), xytext=(u, v + (0.12 if below else -0.12) * h), fontsize=fontsize,
+                    ha="center", va="top" if below else "bottom", annotation_clip=False,
+                    bbox=dict(boxstyle="round,pad=0.2", fc="#ffeb3b", ec="black", lw=0.6),
+                    arrowprops=dict(arrowstyle="-|>", color="#ffeb3b", lw=1.5,
+                                    path_effects=[pe.withStroke(linewidth=3, foreground="black")]))
+    ax.set_xlim(-0.5, w - 0.5)
+    ax.set_ylim(h - 0.5, -0.5)
+    return by_object
+
+
+def scene_answers(env, picture: np.ndarray, rgb: np.ndarray, targets: Mapping[str, str | None],
+                  objects: Sequence[dict] | None = None, title: str = "", size: float = 3.6):
+    """One scene, two views (the overview picture and the policy image), each parser's target marked in both."""
+    fig, axes = plt.subplots(1, 2, figsize=(size * (picture.shape[1] / picture.shape[0] + 1), size + 0.9),
+                             gridspec_kw=dict(width_ratios=[picture.shape[1] / picture.shape[0], 1]))
+    for ax, img, camera, legend in ((axes[0], picture, "overview", True), (axes[1], rgb, "policy", False)):
+        ax.imshow(img)
+        ax.axis("off")
+        mark_targets(ax, env, targets, camera, objects, legend)
+    axes[0].set_title("overview camera", fontsize=8)
+    axes[1].set_title("policy camera (what a VLM would see)", fontsize=8)
+    if title:
+        fig.suptitle(plots._wrap(title, size * 2.2, 9), fontsize=9)
+    fig.tight_layout()
+    return fig
+
+
+# -------------------------------------------------------------------------------------------- progress
+def plan_index(plan: Sequence[Primitive], primitive: Primitive | None, previous: int | None = None) -> int | None:
+    """Where `primitive` sits in `plan`: the first match at or after `previous` (plans may repeat a primitive),
+    else the first match; None when it is not in the plan at all (or there is no primitive)."""
+    if primitive is None:
+        return None
+    hits = [i for i, p in enumerate(plan) if p == primitive]
+    later = [i for i in hits if previous is None or i >= previous]
+    return (later or hits or [None])[0]
+
+
+def progress_figure(plan: Sequence[Primitive], simulator: Sequence[int],
+                    parsers: Mapping[str, tuple[Sequence[int], Sequence[int | None]]], dt: float | None = None,
+                    width: float = 9.0):
+    """The simulator's current primitive (index into `plan`) at every step, and each parser's answer
+    (`parsers`: name -> (steps it was asked at, its answer's index into `plan`, None if not in the plan)).
+    Answers outside the plan are drawn on an extra row below it."""
+    n = len(plan)
+    fig, ax = plt.subplots(figsize=(width, 0.32 * (n + 1) + 1.3))
+    t = np.arange(len(simulator))
+    x = t * dt if dt else t
+    ax.step(x, simulator, where="post", color="black", lw=2.5, label="simulator (info['primitive'], privileged)")
+    for i, (key, (steps, answers)) in enumerate(parsers.items()):
+        s = _style(key, i)
+        steps = np.asarray(steps)
+        y = np.array([-1 if a is None else a for a in answers], float)
+        xs = steps * dt if dt else steps
+        if len(steps) > 20:     # asked at every step: a line
+            ax.step(xs, y, where="post", color=s["color"], lw=1.5, ls="--", label=s["label"])
+        else:
+            ax.scatter(xs, y, marker=s["marker"], color=s["color"], s=0.6 * s["size"], linewidths=2.2, zorder=4,
+                       label=s["label"]).set_path_effects(_STROKE)
+    ax.set_yticks(range(-1, n), ["(not in the plan)"] + [p.text for p in plan], fontsize=7)
+    ax.set_ylim(n - 0.5, -1.5)
+    ax.set_xlabel("time (s)" if dt else "step")
+    ax.grid(axis="y", alpha=0.3)
+    ax.legend(fontsize=7, loc="lower center", bbox_to_anchor=(0.5, 1.0), ncol=3, frameon=False)
+    fig.tight_layout()
+    return fig, ax
+
+
+# ------------------------------------------------------------------------------------------- accuracy
+def accuracy_table(parsers: Mapping[str, dict], source: str = "") -> pd.DataFrame:
+    """parsing.json's `parsers` (or a `measure()` entry per name) as one row per parser and level."""
+    rows = []
+    for name, entry in parsers.items():
+        for level, r in sorted(entry["levels"].items()):
+            rows.append({"parser": name + (" (privileged)" if entry.get("privileged") else ""), "level": int(level),
+                         **{label: r.get(key) for key, label in METRICS.items()},
+                         "instructions": r.get("n"), "rollout steps": r.get("primitive_steps"),
+                         **({"source": source} if source else {})})
+    if not rows:
+        raise ValueError("no parser entries to tabulate")
+    return pd.DataFrame(rows).set_index(["parser", "level"])
+
+
+def latency_table(parsers: Mapping[str, dict], source: str = "") -> pd.DataFrame:
+    """Latency per parser call (ms) and the share of calls whose reply could not be used."""
+    rows = []
+    for name, entry in parsers.items():
+        lat = entry["latency_ms"]
+        calls = entry.get("calls") or lat.get("calls")
+        rows.append({"parser": name + (" (privileged)" if entry.get("privileged") else ""),
+                     "p50 ms": lat["p50"], "p95 ms": lat["p95"], "calls": calls,
+                     "unusable %": 100 * entry.get("failures", 0) / calls if calls else None,
+                     **({"source": source} if source else {})})
+    return pd.DataFrame(rows).set_index("parser")
+
+
+def accuracy_bars(tables: Sequence[pd.DataFrame] | pd.DataFrame, goals: Mapping[str, Mapping[int, float]] | None = None,
+                  size: float = 3.4):
+    """One panel per metric: accuracy per level, one bar per (parser, source) row group. `goals`: metric label
+    -> {level: percent} drawn as short dashed lines (what the issue asks for)."""
+    table = pd.concat(list(tables)) if isinstance(tables, (list, tuple)) else tables
+    table = table.reset_index()
+    table["who"] = table["parser"] + (" · " + table["source"] if "source" in table else "")
+    groups = list(dict.fromkeys(table["who"]))
+    levels = sorted(table["level"].unique())
+    labels = list(METRICS.values())
+    fig, axes = plt.subplots(1, len(labels), figsize=(size * len(labels), size), sharey=True)
+    width = 0.8 / max(len(groups), 1)
+    for ax, label in zip(axes, labels):
+        for g, who in enumerate(groups):
+            rows = table[table["who"] == who].set_index("level")
+            vals = [rows[label].get(lv, np.nan) for lv in levels]
+            base = who.split(" ")[0]
+            color = _style(base, g)["color"]
+            hatch = "//" if "live" in who else None
+            ax.bar(np.arange(len(levels)) + (g - (len(groups) - 1) / 2) * width, vals, width, color=color,
+                   hatch=hatch, edgecolor="black", lw=0.5, label=who)
+        for lv, goal in (goals or {}).get(label, {}).items():
+            if lv in levels:
+                i = levels.index(lv)
+                ax.hlines(goal, i - 0.45, i + 0.45, colors="black", linestyles="--", lw=1)
+        ax.set_xticks(range(len(levels)), [f"level {lv}" for lv in levels])
+        ax.set_title(f"{label} accuracy", fontsize=9)
+        ax.set_ylim(0, 105)
+    axes[0].set_ylabel("% right")
+    axes[0].legend(fontsize=7, loc="lower left")
+    fig.tight_layout()
+    return fig
+
+
+# --------------------------------------------------------------------------------------------- replies
+def reading_table(replies: Sequence[tuple[str, object]], objects: Sequence[dict], width: int = 58) -> pd.DataFrame:
+    """What `reply.read_do_action` makes of each (what is wrong with it, reply): the primitive, or the reason it
+    counts as a failure. The reader never raises, so neither does this."""
+    from ..vlm import reply as rp
+
+    rows = []
+    for case, text in replies:
+        got = rp.read_do_action(text, objects)
+        shown = repr(text) if not isinstance(text, str) else text.replace("\n", "⏎")
+        rows.append({"case": case, "reply": shown if len(shown) <= width else shown[: width - 1] + "…",
+                     "read as": got.primitive.text if got.ok else "FAILURE (kept previous): " + got.reason[:70]})
+    return pd.DataFrame(rows).set_index("case")
+
+
+__all__ = ["STYLES", "METRICS", "target_point", "mark_targets", "label_objects", "tag_targets", "scene_answers", "plan_index",
+           "progress_figure", "accuracy_table", "latency_table", "accuracy_bars", "reading_table"]

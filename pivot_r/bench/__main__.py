@@ -3,7 +3,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-BENCHES = {"sim": "pivot_r.bench.sim"}
+BENCHES = {"sim": "pivot_r.bench.sim", "model": "pivot_r.bench.model"}
 
 
 def main(argv=None) -> int:

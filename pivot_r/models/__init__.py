@@ -1,0 +1,42 @@
+"""The policies: PIVOT-R's scene + action modules and the three baselines, behind one constructor.
+
+    from pivot_r.models import make_model
+    from pivot_r.models.config import PRESETS
+    model = make_model("pivot_r", PRESETS["cpu"], token_dim=256, text_dim=384)
+    out = model(batch)              # {"loss", "loss_act", "loss_scene"}
+    action = model.act(batch)       # (B, 7) in [-1, 1]
+"""
+from __future__ import annotations
+
+from dataclasses import replace
+
+from .base import Policy
+from .baselines import BCZ, GR1, RT1
+from .config import PRESETS, ModelConfig, get_preset
+from .pivot_r import PIVOTR
+from .tokenizer import ActionTokenizer
+
+MODELS: dict[str, type[Policy]] = {"pivot_r": PIVOTR, "rt1": RT1, "bcz": BCZ, "gr1": GR1}
+
+
+def model_class(name: str) -> type[Policy]:
+    if name not in MODELS:
+        raise ValueError(f"unknown model {name!r}; choose one of: {', '.join(MODELS)}")
+    return MODELS[name]
+
+
+def resolve_config(name: str, preset: ModelConfig, token_dim: int, text_dim: int) -> ModelConfig:
+    """The config a model is actually built with: the encoders' widths and the model's prompt default filled in."""
+    cls = model_class(name)
+    use_primitive = cls.default_use_primitive if preset.use_primitive is None else preset.use_primitive
+    return replace(preset, token_dim=int(token_dim), text_dim=int(text_dim), use_primitive=use_primitive)
+
+
+def make_model(name: str, preset: ModelConfig, token_dim: int, text_dim: int) -> Policy:
+    if not isinstance(preset, ModelConfig):
+        raise ValueError(f"preset must be a ModelConfig (see pivot_r.models.config.PRESETS), not {type(preset).__name__}")
+    return model_class(name)(resolve_config(name, preset, token_dim, text_dim))
+
+
+__all__ = ["MODELS", "PRESETS", "ModelConfig", "Policy", "ActionTokenizer", "make_model", "model_class",
+           "resolve_config", "get_preset", "PIVOTR", "RT1", "BCZ", "GR1"]

@@ -1,0 +1,131 @@
+"""`ModelConfig`: every size and training knob of the policies, and the three presets.
+
+    paper   the paper's appendix table: LS 12, LA 3, width 512, 8 heads, dropout 0.1, lr 3e-5, h = 3,
+            frozen CLIP ViT-B/32 (49 patch tokens of 768-d, projected to 512; CLIP text tokens 512-d)
+    cpu     sized so the four models train in about an hour on two CPU cores (README: the measurement)
+    smoke   seconds: for tests and PIVOT_R_SMOKE=1 notebooks
+
+One config serves all four models (PIVOT-R and the three baselines), so "the same budget" is literally the
+same object: same width, depth, batch, steps and learning rate. Token widths here are only defaults for a
+`--dry-run` without encoders; a real run takes them from the encoders it uses (`make_model(..., token_dim,
+text_dim)`), and the checkpoint records the values actually used.
+
+Why the paper preset uses a thin feed-forward layer (ffn_mult 0.5): with d = 512, one [self-attention,
+cross-attention] pair alone holds 8 d^2 = 2.1 M weights, so LS + LA = 15 such blocks hold 31.5 M before any
+feed-forward layer. The paper's 30 M total therefore cannot hold a standard 4x FFN (that would be 63 M);
+a 0.5x FFN is the nearest reading that keeps every layer the paper names (trainable total: about 37 M,
+`python -m pivot_r.train --preset paper --dry-run`).
+"""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, fields, replace
+
+BIN_KINDS = ("uniform", "quantile")
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    # ---- the trainable modules (paper appendix, "hyperparameter setting of imitation learning")
+    scene_layers: int = 12          # LS: [self-attn, cross-attn, FFN] blocks of the scene module
+    action_layers: int = 3          # LA: blocks of the action module
+    d_model: int = 512              # "embedded dims": width inside both modules
+    heads: int = 8                  # attention heads
+    ffn_mult: float = 0.5           # FFN hidden width = ffn_mult * d_model (module docstring: why 0.5)
+    dropout: float = 0.1
+    history: int = 3                # h: frames O_{t-h+1..t} and states S_{t-h+1..t} seen at step t
+    # ---- inputs (defaults for a dry run; real runs take them from the encoders)
+    token_dim: int = 768            # width of one frozen image token (ViT-B/32: 768)
+    text_dim: int = 512             # width of one frozen text token (CLIP text: 512, MiniLM: 384)
+    num_tokens: int = 49            # image tokens per frame (7 x 7 patches)
+    state_dim: int = 7              # S = (x, y, z, roll, pitch, yaw, gripper opening)
+    action_dim: int = 7             # A = (dx, dy, dz, droll, dpitch, dyaw, gripper command)
+    primitive_tokens: int = 16      # text positions [0, 16) hold the primitive + target, the rest the instruction
+    use_primitive: bool | None = None  # primitive in the prompt? None: the model's own default (PIVOT-R yes,
+    #                                    the baselines no, as in the paper where only PIVOT-R has a parser)
+    scene_residual: bool = True     # F_M' = O_t + change: "nothing moves" is the starting guess, not zeros
+    scene_weight: float = 1.0       # L = scene_weight * L_scene + L_act (the paper: 1)
+    # ---- actions
+    bins: int = 256                 # per action dimension (RT-1)
+    bin_kind: str = "uniform"       # "uniform" width (RT-1) or "quantile" (equal mass per bin)
+    # ---- optimisation (AdamW, linear warm-up then inverse-sqrt decay)
+    lr: float = 3e-5
+    weight_decay: float = 0.01
+    warmup_steps: int = 2000
+    batch_size: int = 64            # global: split across processes under torchrun
+    steps: int = 100_000
+    grad_clip: float = 1.0          # max gradient norm
+    # ---- bookkeeping
+    log_every: int = 10             # steps between metric rows
+    eval_every: int = 2000          # steps between validation passes (and at the end)
+    val_batches: int = 50           # batches of held-out demos per validation pass
+    checkpoint_every: int = 2000    # steps between last.pt writes (and at the end)
+
+    def __post_init__(self):
+        positive = ("scene_layers", "action_layers", "d_model", "heads", "history", "token_dim", "text_dim",
+                    "num_tokens", "state_dim", "action_dim", "primitive_tokens", "bins", "warmup_steps",
+                    "batch_size", "steps", "log_every", "eval_every", "val_batches", "checkpoint_every")
+        for name in positive:
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ValueError(f"ModelConfig.{name} must be a positive integer, not {v!r}")
+        if self.d_model % self.heads:
+            raise ValueError(f"ModelConfig.d_model ({self.d_model}) must be a multiple of heads ({self.heads})")
+        if self.bin_kind not in BIN_KINDS:
+            raise ValueError(f"ModelConfig.bin_kind {self.bin_kind!r} is not one of: {', '.join(BIN_KINDS)}")
+        if self.bins < 2:
+            raise ValueError(f"ModelConfig.bins must be at least 2, not {self.bins}")
+        for name, low, high in (("dropout", 0.0, 0.9), ("ffn_mult", 1e-3, 64.0), ("lr", 1e-9, 1.0),
+                                ("weight_decay", 0.0, 10.0), ("grad_clip", 1e-6, 1e6), ("scene_weight", 0.0, 1e3)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not low <= v <= high:
+                raise ValueError(f"ModelConfig.{name} must be a number in [{low}, {high}], not {v!r}")
+        if self.use_primitive not in (None, True, False):
+            raise ValueError(f"ModelConfig.use_primitive must be None, True or False, not {self.use_primitive!r}")
+
+    @property
+    def ffn_hidden(self) -> int:
+        return max(1, int(round(self.ffn_mult * self.d_model)))
+
+    def to_dict(self) -> dict:
+        """Plain types only, as stored in checkpoints (torch.load(weights_only=True) reads them back)."""
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "ModelConfig":
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(d) - known)
+        if unknown:
+            raise ValueError(f"unknown ModelConfig fields {unknown}; known: {', '.join(sorted(known))}")
+        return cls(**d)
+
+    def override(self, **changes) -> "ModelConfig":
+        """A copy with the given fields changed (None values are ignored: 'not given on the command line')."""
+        return replace(self, **{k: v for k, v in changes.items() if v is not None})
+
+
+PAPER = ModelConfig()
+
+# Sized on this project's 2-core CPU (README: the measurement): 4 models x 5000 steps x 64 samples train in
+# about an hour on ~65 k frames, about 5 epochs each. No dropout: at 5 epochs these models underfit rather
+# than overfit, and dropout costs a tenth of a CPU training step.
+CPU = ModelConfig(
+    scene_layers=4, action_layers=2, d_model=128, heads=4, ffn_mult=2.0, dropout=0.0, history=3,
+    token_dim=298, text_dim=384,    # SimCLIP tokens (256 ViT + 42 keypoint channels) and MiniLM tokens
+    lr=5e-4, weight_decay=0.01, warmup_steps=300, batch_size=64, steps=5000,
+    log_every=10, eval_every=500, val_batches=20, checkpoint_every=250,
+)
+
+SMOKE = ModelConfig(
+    scene_layers=1, action_layers=1, d_model=32, heads=2, ffn_mult=2.0, dropout=0.1, history=3,
+    token_dim=298, text_dim=384,
+    lr=1e-3, weight_decay=0.0, warmup_steps=5, batch_size=16, steps=30,
+    log_every=1, eval_every=10, val_batches=2, checkpoint_every=10,
+)
+
+PRESETS: dict[str, ModelConfig] = {"paper": PAPER, "cpu": CPU, "smoke": SMOKE}
+
+
+def get_preset(name: str) -> ModelConfig:
+    if name not in PRESETS:
+        raise ValueError(f"unknown preset {name!r}; choose one of: {', '.join(PRESETS)}")
+    return PRESETS[name]

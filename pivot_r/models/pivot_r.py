@@ -1,0 +1,109 @@
+"""PIVOT-R's trainable part (paper §3.3, Figure 2): the scene prediction module and the action prediction module.
+
+    P_t = (instruction, primitive + target) --text tokens--+
+                                                           | cross-attention context
+    O_{t-h+1..t} --image tokens (h x 49)-------------------+
+    O_t's 49 tokens --queries--> [SA, CA, FFN] x LS --> F_M'  (49 x token_dim)   L_scene = |F_M' - M_t|^2
+                                                            |
+    [F_M' ; O_{t-h+1..t}] --cross-attention context---------+
+    [MLP(S_{t-h+1..t}) ; 7 action queries] --> [SA, CA, FFN] x LA --> 7 x 256 logits   L_act = CE
+                                                                               L = L_scene + L_act
+
+The scene module's queries start from the newest frame: each of its 49 tokens asks "what will my patch look
+like at the next waypoint?", reading the prompt and the recent frames by cross-attention. With
+`scene_residual` the output is added to O_t, so predicting "no change" is where training starts. The action
+module is the light one (LA = 3 against LS = 12): its queries are only the state token and one token per
+action dimension, which read the predicted waypoint and the frames by cross-attention. Gradients of L_act
+flow into the scene module (trained jointly, as the paper's L = L_scene + L_act).
+
+Both modules can run on their own (`predict_waypoint`, `act(..., waypoint_feature=)`), as the asynchronous
+executor needs: the action module at a high rate on the latest F_M' the scene module produced.
+"""
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from .base import Policy, check_batch, normalise_tokens
+from .blocks import init_weights, stack
+from .config import ModelConfig
+
+
+class PIVOTR(Policy):
+    name = "pivot_r"
+    uses_waypoint = True
+    default_waypoints = "pac+rsc"
+    default_use_primitive = True
+
+    def __init__(self, cfg: ModelConfig):
+        super().__init__(cfg)
+        d = cfg.d_model
+        # scene prediction module Phi_sp
+        self.scene_module = stack(cfg.scene_layers, d, cfg.heads, cfg.ffn_hidden, cfg.dropout, cross=True)
+        self.scene_norm = nn.LayerNorm(d)
+        self.scene_head = nn.Linear(d, cfg.token_dim)
+        # action prediction module Phi_ap
+        self.action_queries = nn.Parameter(torch.randn(cfg.action_dim, d) * 0.02)
+        self.action_module = stack(cfg.action_layers, d, cfg.heads, cfg.ffn_hidden, cfg.dropout, cross=True)
+        self.action_norm = nn.LayerNorm(d)
+        self.action_head = nn.Linear(d, cfg.bins)   # shared by the 7 dimension queries
+        for m in (self.scene_module, self.scene_norm, self.scene_head, self.action_module, self.action_norm,
+                  self.action_head):
+            m.apply(init_weights)
+
+    # ---------------------------------------------------------------------------- scene module
+    def _frames(self, batch: dict) -> tuple[torch.Tensor, torch.Tensor]:
+        """(normalised frozen tokens (B, h, 49, token_dim), their projected embeddings (B, h * 49, d));
+        computed once per step and shared by both modules."""
+        frames = normalise_tokens(batch["obs_tokens"])
+        return frames, self.stem.frames(frames, normalised=True)
+
+    def predict_waypoint(self, batch: dict, frames: tuple | None = None) -> torch.Tensor:
+        """F_M' (B, 49, token_dim), in the layer-normalised token space of the frames."""
+        h, N = self.cfg.history, self.cfg.num_tokens
+        tokens, embedded = self._frames(batch) if frames is None else frames
+        text, text_mask = self.stem.prompt(batch["text_tokens"], batch["text_mask"], self.use_primitive)
+        context = torch.cat([text, embedded], 1)
+        context_mask = torch.cat([text_mask, text_mask.new_ones(len(text), h * N)], 1)
+        # queries: O_t's tokens, moved from the newest frame position (h - 1) to the future one (h)
+        x = embedded[:, -N:] + (self.stem.frame_pos[h] - self.stem.frame_pos[h - 1])
+        for block in self.scene_module:
+            x = block(x, context, context_mask)
+        feature = self.scene_head(self.scene_norm(x))
+        return tokens[:, -1] + feature if self.cfg.scene_residual else feature
+
+    # --------------------------------------------------------------------------- action module
+    def action_logits(self, batch: dict, waypoint_feature: torch.Tensor | None = None,
+                      frames: tuple | None = None) -> torch.Tensor:
+        """(B, 7, bins). Without `waypoint_feature` the scene module is run first."""
+        frames = self._frames(batch) if frames is None else frames
+        if waypoint_feature is None:
+            waypoint_feature = self.predict_waypoint(batch, frames)
+        h = self.cfg.history
+        context = torch.cat([self.stem.frames(waypoint_feature[:, None], first_frame=h, normalised=True),
+                             frames[1]], 1)
+        B = len(context)
+        x = torch.cat([self.stem.state(batch["state"]), self.action_queries[None].expand(B, -1, -1)], 1)
+        for block in self.action_module:
+            x = block(x, context)
+        return self.action_head(self.action_norm(x[:, 1:]))
+
+    # --------------------------------------------------------------------------------- training
+    def forward(self, batch: dict) -> dict:
+        check_batch(batch, self.cfg, training=True, waypoint=True)
+        frames = self._frames(batch)
+        feature = self.predict_waypoint(batch, frames)
+        loss_scene = scene_loss(feature, batch["waypoint_tokens"])
+        loss_act = self.action_loss(self.action_logits(batch, feature, frames), batch["action"])
+        return {"loss": self.cfg.scene_weight * loss_scene + loss_act, "loss_act": loss_act, "loss_scene": loss_scene}
+
+    @torch.no_grad()
+    def act(self, batch: dict, waypoint_feature: torch.Tensor | None = None) -> torch.Tensor:
+        check_batch(batch, self.cfg, training=False)
+        return self.tokenizer.decode(self.action_logits(batch, waypoint_feature).argmax(-1))
+
+
+def scene_loss(predicted: torch.Tensor, target_tokens: torch.Tensor) -> torch.Tensor:
+    """L_scene: mean squared L2 distance per token dimension between F_M' and the normalised frozen M_t."""
+    return F.mse_loss(predicted, normalise_tokens(target_tokens))

@@ -1,0 +1,201 @@
+"""The policies and their action tokenizer: shapes, losses, prompts, presets, bins (no dataset needed).
+
+Training on real MiniWave data is in test_train.py; here every model runs on random tokens of the right
+shapes, which is enough to check what flows where.
+"""
+from __future__ import annotations
+
+import io
+
+import pytest
+import torch
+
+from pivot_r.models import MODELS, PIVOTR, make_model
+from pivot_r.models.config import PRESETS, ModelConfig, get_preset
+from pivot_r.models.tokenizer import ActionTokenizer
+
+TOKEN_DIM, TEXT_DIM, B = 24, 20, 5
+SMALL = PRESETS["smoke"].override(d_model=32, heads=2, dropout=0.0)
+
+
+def make_batch(cfg: ModelConfig, seed: int = 0, L: int = 22) -> dict:
+    g = torch.Generator().manual_seed(seed)
+    mask = torch.ones(B, L, dtype=torch.bool)
+    mask[:, 10:16] = False   # a short primitive (positions 0..9) ...
+    mask[0, 19:] = False     # ... and one shorter instruction
+    return {"obs_tokens": torch.randn(B, cfg.history, 49, TOKEN_DIM, generator=g),
+            "state": torch.randn(B, cfg.history, 7, generator=g),
+            "text_tokens": torch.randn(B, L, TEXT_DIM, generator=g), "text_mask": mask,
+            "waypoint_tokens": torch.randn(B, 49, TOKEN_DIM, generator=g),
+            "action": torch.rand(B, 7, generator=g) * 2 - 1}
+
+
+# --------------------------------------------------------------------------------------- tokenizer
+@pytest.mark.parametrize("kind", ["uniform", "quantile"])
+def test_tokenizer_round_trip_within_a_bin(kind):
+    g = torch.Generator().manual_seed(1)
+    train = torch.cat([torch.rand(4000, 7, generator=g) ** 3 * 2 - 1,          # skewed towards -1
+                       torch.zeros(2000, 7), torch.ones(2000, 7), -torch.ones(2000, 7)])  # exact values repeat
+    tok = ActionTokenizer(256, kind).fit(train)
+    a = torch.rand(1000, 7, generator=g) * 2 - 1
+    bins = tok.encode(a)
+    assert bins.dtype == torch.int64 and bins.shape == a.shape
+    assert int(bins.min()) >= 0 and int(bins.max()) < 256
+    back = tok.decode(bins)
+    lo = torch.gather(tok.edges, 1, bins.T).T
+    hi = torch.gather(tok.edges, 1, bins.T + 1).T
+    assert torch.all(back >= lo - 1e-6) and torch.all(back <= hi + 1e-6), "a decoded value left its bin"
+    assert torch.all((a >= lo - 1e-6) & (a <= hi + 1e-6))
+    # values that fill most of their bin decode exactly (no drift from a bin midpoint)
+    exact = torch.tensor([[-1.0] * 7, [0.0] * 7, [1.0] * 7])
+    assert torch.allclose(tok.decode(tok.encode(exact)), exact, atol=1e-6)
+    # out-of-range actions are clamped, never an index error
+    assert torch.equal(tok.encode(torch.full((1, 7), 3.0)), tok.encode(torch.ones(1, 7)))
+
+
+def test_uniform_bins_have_equal_width_and_quantile_bins_equal_mass():
+    g = torch.Generator().manual_seed(2)
+    data = torch.randn(20000, 7, generator=g).mul(0.3).clamp(-1, 1)
+    uni = ActionTokenizer(256, "uniform")
+    widths = uni.edges[:, 1:] - uni.edges[:, :-1]
+    assert torch.allclose(widths, torch.full_like(widths, 2 / 256))
+    # unfitted uniform bins decode to midpoints: error at most half a bin
+    a = torch.rand(500, 7, generator=g) * 2 - 1
+    assert float((uni.decode(uni.encode(a)) - a).abs().max()) <= 1 / 256 + 1e-6
+    q = ActionTokenizer(256, "quantile").fit(data)
+    counts = torch.stack([torch.bincount(q.encode(data)[:, d], minlength=256) for d in range(7)])
+    assert counts.min() >= 0.5 * 20000 / 256 and counts.max() <= 1.5 * 20000 / 256
+    u_counts = torch.bincount(uni.encode(data)[:, 0], minlength=256)
+    assert u_counts.max() > 2 * 20000 / 256, "uniform bins of a peaked distribution should be unequal"
+
+
+def test_tokenizer_refuses_bad_use_and_survives_weights_only_checkpoints():
+    with pytest.raises(ValueError, match="unknown bin kind 'log'"):
+        ActionTokenizer(256, "log")
+    with pytest.raises(RuntimeError, match="fit"):
+        ActionTokenizer(256, "quantile").encode(torch.zeros(1, 7))
+    with pytest.raises(ValueError, match="7 dimensions"):
+        ActionTokenizer().encode(torch.zeros(3, 6))
+    with pytest.raises(ValueError, match=r"\[0, 256\)"):
+        ActionTokenizer().decode(torch.full((1, 7), 256))
+    tok = ActionTokenizer(256, "quantile").fit(torch.rand(300, 7) * 2 - 1)
+    buf = io.BytesIO()
+    torch.save(tok.state_dict(), buf)
+    buf.seek(0)
+    back = ActionTokenizer.from_state_dict(torch.load(buf, weights_only=True))
+    a = torch.rand(50, 7) * 2 - 1
+    assert torch.equal(back.encode(a), tok.encode(a)) and torch.equal(back.decode(tok.encode(a)), tok.decode(tok.encode(a)))
+    with pytest.raises(ValueError, match="uniform"):
+        ActionTokenizer(256, "uniform").load_state_dict(tok.state_dict())
+
+
+# ------------------------------------------------------------------------------------------ models
+@pytest.mark.parametrize("name", list(MODELS))
+def test_every_model_gives_losses_actions_and_gradients(name):
+    torch.manual_seed(0)
+    model = make_model(name, SMALL, TOKEN_DIM, TEXT_DIM)
+    batch = make_batch(model.cfg)
+    out = model(batch)
+    expected = {"loss", "loss_act"} | ({"loss_scene"} if model.uses_waypoint else set())
+    assert set(out) == expected
+    assert all(torch.isfinite(v) and v.ndim == 0 for v in out.values())
+    # 256 equally likely bins at init: cross-entropy near log(256)
+    assert abs(out["loss_act"].item() - torch.log(torch.tensor(256.0)).item()) < 0.5
+    if model.uses_waypoint:
+        assert torch.isclose(out["loss"], out["loss_act"] + out["loss_scene"])
+    out["loss"].backward()
+    grads = [p.grad for p in model.parameters() if p.requires_grad]
+    assert all(g is not None for g in grads), "a parameter got no gradient (DDP would fail on it)"
+    logits = model.action_logits(batch)
+    assert logits.shape == (B, 7, 256)
+    action = model.act({k: v for k, v in batch.items() if k not in ("action", "waypoint_tokens")})
+    assert action.shape == (B, 7) and action.dtype == torch.float32
+    assert float(action.abs().max()) <= 1.0
+
+
+def test_scene_module_predicts_a_waypoint_feature_that_training_pulls_to_the_target():
+    torch.manual_seed(0)
+    model = make_model("pivot_r", SMALL.override(lr=3e-3), TOKEN_DIM, TEXT_DIM)
+    batch = make_batch(model.cfg)
+    feature = model.predict_waypoint(batch)
+    assert feature.shape == (B, 49, TOKEN_DIM)
+    # the action module accepts a given F_M' (the asynchronous executor's use) and gives the same as inside
+    model.eval()
+    assert torch.allclose(model.action_logits(batch, model.predict_waypoint(batch)), model.action_logits(batch), atol=1e-6)
+    model.train()
+    opt = torch.optim.AdamW(model.parameters(), lr=3e-3)
+    first = None
+    for _ in range(40):
+        out = model(batch)
+        first = first if first is not None else (out["loss_scene"].item(), out["loss_act"].item())
+        opt.zero_grad()
+        out["loss"].backward()
+        opt.step()
+    assert out["loss_scene"].item() < 0.7 * first[0] and out["loss_act"].item() < 0.7 * first[1]
+
+
+def test_primitive_reaches_pivot_r_but_not_the_instruction_only_baselines():
+    torch.manual_seed(0)
+    for name in MODELS:
+        model = make_model(name, SMALL, TOKEN_DIM, TEXT_DIM).eval()
+        batch = make_batch(model.cfg)
+        other = dict(batch, text_tokens=batch["text_tokens"].clone())
+        other["text_tokens"][:, :SMALL.primitive_tokens] += 5.0    # a different primitive text
+        changed = not torch.allclose(model.action_logits(batch), model.action_logits(other))
+        assert changed == (name == "pivot_r"), name
+        assert model.use_primitive == (name == "pivot_r") and model.cfg.use_primitive == model.use_primitive
+    forced = make_model("rt1", SMALL.override(use_primitive=True), TOKEN_DIM, TEXT_DIM).eval()
+    batch = make_batch(forced.cfg)
+    other = dict(batch, text_tokens=batch["text_tokens"].clone())
+    other["text_tokens"][:, :SMALL.primitive_tokens] += 5.0
+    assert not torch.allclose(forced.action_logits(batch), forced.action_logits(other))
+    # padded text tokens are ignored: changing them changes nothing
+    pivot = make_model("pivot_r", SMALL, TOKEN_DIM, TEXT_DIM).eval()
+    padded = dict(batch, text_tokens=batch["text_tokens"].clone())
+    padded["text_tokens"][~batch["text_mask"]] = 100.0
+    assert torch.allclose(pivot.action_logits(batch), pivot.action_logits(padded), atol=1e-5)
+
+
+def test_bad_batches_and_names_fail_with_clear_errors():
+    model = make_model("pivot_r", SMALL, TOKEN_DIM, TEXT_DIM)
+    batch = make_batch(model.cfg)
+    with pytest.raises(ValueError, match=r"batch\['obs_tokens'\] has shape"):
+        model(dict(batch, obs_tokens=batch["obs_tokens"][:, :2]))
+    with pytest.raises(ValueError, match="waypoint_tokens"):
+        model({k: v for k, v in batch.items() if k != "waypoint_tokens"})
+    with pytest.raises(ValueError, match="unknown model 'rt2'"):
+        make_model("rt2", SMALL, TOKEN_DIM, TEXT_DIM)
+    with pytest.raises(ValueError, match="unknown preset 'gpu'.*paper, cpu, smoke"):
+        get_preset("gpu")
+    with pytest.raises(ValueError, match="bin_kind 'log'"):
+        ModelConfig(bin_kind="log")
+    with pytest.raises(ValueError, match="multiple of heads"):
+        ModelConfig(d_model=100, heads=8)
+    with pytest.raises(ValueError, match="scene_layers must be a positive integer"):
+        ModelConfig(scene_layers=0)
+
+
+def test_presets_and_the_paper_size():
+    assert set(PRESETS) == {"paper", "cpu", "smoke"}
+    paper = PRESETS["paper"]
+    assert (paper.scene_layers, paper.action_layers, paper.d_model, paper.heads, paper.dropout, paper.lr,
+            paper.history, paper.token_dim, paper.bins) == (12, 3, 512, 8, 0.1, 3e-5, 3, 768, 256)
+    model = make_model("pivot_r", paper, paper.token_dim, paper.text_dim)
+    assert len(model.scene_module) == 12 and len(model.action_module) == 3
+    assert 25e6 < model.num_trainable() < 40e6, model.num_trainable()   # the paper: 30 M
+    sizes = {p: make_model("pivot_r", PRESETS[p], 298, 384).num_trainable() for p in PRESETS}
+    assert sizes["smoke"] < sizes["cpu"] < sizes["paper"]
+    # configs round-trip through the plain dicts that checkpoints store
+    assert ModelConfig.from_dict(paper.to_dict()) == paper
+    with pytest.raises(ValueError, match="unknown ModelConfig fields"):
+        ModelConfig.from_dict({**paper.to_dict(), "layers": 3})
+
+
+def test_frozen_inputs_are_normalised_so_the_scene_loss_does_not_depend_on_token_scale():
+    torch.manual_seed(0)
+    model = make_model("pivot_r", SMALL, TOKEN_DIM, TEXT_DIM).eval()
+    batch = make_batch(model.cfg)
+    scaled = dict(batch, obs_tokens=batch["obs_tokens"] * 50, waypoint_tokens=batch["waypoint_tokens"] * 50)
+    a, b = model(batch), model(scaled)
+    assert torch.isclose(a["loss_scene"], b["loss_scene"], rtol=1e-3)
+    assert isinstance(model, PIVOTR)

@@ -1,0 +1,183 @@
+"""`python -m pivot_r.train` on a tiny real MiniWave dataset: losses fall, checkpoints load with
+weights_only=True and drive the policy runner, --resume is bit-exact, torchrun with 2 gloo processes works.
+
+One dataset (3 level-1 pick demos at 64 px) and one feature cache (SimCLIP at random init: the machinery is
+under test here, not the encoder) serve every test; each training run is a few smoke-preset steps.
+"""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from pivot_r import train as tr
+from pivot_r.models import MODELS, make_model
+from pivot_r.models.config import PRESETS
+
+ENCODER = "simclip:random"
+CHECKPOINT_KEYS = {"model", "preset", "model_state", "tokenizer", "image_encoder", "text_encoder", "waypoints",
+                   "history", "control_hz", "dataset", "step", "optimizer", "rng"}
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory):
+    from pivot_r.collect import collect
+    from pivot_r.encoders import make_image_encoder
+    from pivot_r.encoders.cache import build_cache
+
+    root = tmp_path_factory.mktemp("train")
+    path = root / "x.hdf5"
+    summary = collect(levels=[1], skills=["pick"], episodes=3, seed=0, out=path, workers=1, image_size=64,
+                      valid_fraction=0.34, progress=False)
+    assert summary["kept"] == 3, summary
+    cache = build_cache(path, make_image_encoder(ENCODER), root / "x.cache.h5", progress=False)
+    return {"dataset": path, "cache": cache, "root": root}
+
+
+def args_for(data, out: Path, *extra: str, model: str = "pivot_r", steps: int = 4) -> list[str]:
+    return ["--model", model, "--preset", "smoke", "--dataset", str(data["dataset"]), "--cache", str(data["cache"]),
+            "--image-encoder", ENCODER, "--text-encoder", "minilm", "--out", str(out), "--steps", str(steps),
+            "--threads", "1", *extra]
+
+
+def rows(out: Path) -> list[dict]:
+    return json.loads((out / "metrics.json").read_text())["history"]
+
+
+def test_dry_run_prints_the_paper_size_last_without_data_or_weights():
+    r = subprocess.run([sys.executable, "-m", "pivot_r.train", "--preset", "paper", "--dry-run"],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    last = r.stdout.strip().splitlines()[-1]
+    assert last.startswith("trainable_params=")
+    n = int(last.split("=")[1])
+    paper = PRESETS["paper"]
+    assert n == make_model("pivot_r", paper, paper.token_dim, paper.text_dim).num_trainable()
+    assert 25e6 < n < 40e6  # the paper: 30 M
+    assert "scene_module" in r.stdout and "action_module" in r.stdout
+
+
+def test_preset_fields_can_be_overridden_for_ablations(capsys):
+    def size(*extra):
+        assert tr.main(["--preset", "cpu", "--dry-run", *extra]) == 0
+        return int(capsys.readouterr().out.strip().splitlines()[-1].split("=")[1])
+
+    base = size()
+    assert size("--set", "action_layers=4") > base
+    assert tr.parse_setting(PRESETS["cpu"], "scene_residual=false") == ("scene_residual", False)
+    assert tr.parse_setting(PRESETS["cpu"], "use_primitive=none") == ("use_primitive", None)
+    with pytest.raises(ValueError, match="KEY one of: scene_layers"):
+        tr.parse_setting(PRESETS["cpu"], "layers=3")
+    with pytest.raises(ValueError, match="needs a int"):
+        tr.parse_setting(PRESETS["cpu"], "action_layers=two")
+
+
+def test_training_lowers_both_losses_and_writes_metrics_and_a_weights_only_checkpoint(data):
+    out = data["root"] / "pivot"
+    assert tr.main(args_for(data, out, "--lr", "3e-3", steps=40)) == 0
+    history = [r for r in rows(out) if "loss" in r]
+    first, last = history[:5], history[-5:]
+    for key in ("loss_act", "loss_scene"):
+        assert np.mean([r[key] for r in last]) < 0.8 * np.mean([r[key] for r in first]), key
+    val = [r for r in rows(out) if "val_loss" in r]
+    assert val and all(np.isfinite(r["val_loss"]) and "val_loss_scene" in r and "val_action_l1" in r for r in val)
+    header = (out / "metrics.csv").read_text().splitlines()[0].split(",")
+    assert {"step", "loss", "loss_act", "loss_scene", "val_loss", "lr"} <= set(header)
+    meta = json.loads((out / "metrics.json").read_text())
+    assert meta["finished"] and meta["run"]["valid_demos"] >= 1 and meta["run"]["train_demos"] >= 1
+    ck = torch.load(out / "last.pt", weights_only=True)
+    assert CHECKPOINT_KEYS <= set(ck)
+    assert ck["model"] == "pivot_r" and ck["step"] == 40 and ck["waypoints"] == "pac+rsc" and ck["history"] == 3
+    assert ck["image_encoder"]["name"] == ENCODER and ck["image_encoder"]["checkpoint"] == "random:0"
+    assert ck["preset"]["use_primitive"] is True and ck["control_hz"] == 10.0
+    assert (out / "best.pt").exists()
+
+
+def test_a_checkpoint_drives_the_policy_runner_in_miniwave(data):
+    from pivot_r.policy import PolicyRunner
+    from pivot_r.sim.env import MiniWaveEnv
+
+    out = data["root"] / "runner"
+    tr.main(args_for(data, out, steps=2))
+    runner = PolicyRunner.from_checkpoint(out / "last.pt")
+    env = MiniWaveEnv(image_size=64)
+    try:
+        obs, info = env.reset(seed=123, options={"level": 1, "skill": "pick"})
+        runner.reset()
+        for _ in range(4):
+            a = runner.act(obs, info["instruction"], info["primitive"].text)
+            assert a.shape == (7,) and a.dtype == np.float32 and np.all(np.abs(a) <= 1)
+            obs, _, _, _, info = env.step(a)
+    finally:
+        env.close()
+    assert all(len(runner.timings[k]) == 4 for k in ("encoder", "scene", "action", "step"))
+    # the history pads with the first frame, as the dataset does
+    runner.reset()
+    runner.observe(obs)
+    frames = runner.batch("x", "y")["obs_tokens"][0]
+    assert torch.equal(frames[0], frames[-1])
+    from pivot_r.encoders import make_image_encoder
+
+    with pytest.raises(ValueError, match="was trained on the image encoder simclip:random"):
+        PolicyRunner.from_checkpoint(out / "last.pt", image_encoder=make_image_encoder("simclip:random:1"))
+
+
+@pytest.mark.parametrize("model", [m for m in MODELS if m != "pivot_r"])
+def test_every_baseline_trains_and_acts(data, model):
+    out = data["root"] / model
+    assert tr.main(args_for(data, out, model=model, steps=3)) == 0
+    ck = torch.load(out / "last.pt", weights_only=True)
+    assert ck["model"] == model and ck["step"] == 3
+    assert ck["waypoints"] == ("next" if model == "gr1" else "pac+rsc")
+    assert ck["preset"]["use_primitive"] is False
+    history = [r for r in rows(out) if "loss" in r]
+    assert len(history) == 3 and all(np.isfinite(r["loss"]) for r in history)
+    assert ("loss_scene" in history[0]) == (model == "gr1")
+
+
+def test_resume_continues_bit_for_bit(data):
+    straight, halves = data["root"] / "straight", data["root"] / "halves"
+    tr.main(args_for(data, straight, steps=8))
+    tr.main(args_for(data, halves, steps=5))        # stops after 5 steps (inside the second epoch)
+    tr.main(args_for(data, halves, "--resume", steps=8))
+    a = torch.load(straight / "last.pt", weights_only=True)
+    b = torch.load(halves / "last.pt", weights_only=True)
+    assert a["step"] == b["step"] == 8
+    for k, v in a["model_state"].items():
+        assert torch.equal(v, b["model_state"][k]), k
+    for (ka, va), (kb, vb) in zip(a["optimizer"]["state"].items(), b["optimizer"]["state"].items()):
+        assert all(torch.equal(va[n], vb[n]) for n in va), ka
+    la = [r["loss"] for r in rows(straight) if "loss" in r]
+    lb = [r["loss"] for r in rows(halves) if "loss" in r]
+    assert la == lb and len(la) == 8
+
+
+def test_refuses_to_overwrite_or_to_resume_a_different_run(data):
+    out = data["root"] / "guarded"
+    tr.main(args_for(data, out, steps=2))
+    with pytest.raises(SystemExit, match="--resume"):
+        tr.main(args_for(data, out, steps=2))
+    with pytest.raises(ValueError, match="bin_kind"):
+        tr.main(args_for(data, out, "--resume", "--bin-kind", "quantile", steps=3))
+    with pytest.raises(ValueError, match="model"):
+        tr.main(args_for(data, out, "--resume", model="rt1", steps=3))
+
+
+def test_two_processes_under_torchrun_with_gloo(data):
+    out = data["root"] / "ddp"
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",
+           "-m", "pivot_r.train", *args_for(data, out, steps=3)]
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=300,
+                       env={**os.environ, "OMP_NUM_THREADS": "1"})
+    assert r.returncode == 0, r.stderr[-3000:]
+    ck = torch.load(out / "last.pt", weights_only=True)
+    assert ck["step"] == 3
+    meta = json.loads((out / "metrics.json").read_text())
+    assert meta["run"]["world_size"] == 2 and meta["finished"]
+    assert len([r for r in meta["history"] if "loss" in r]) == 3  # rank 0 alone wrote the metrics

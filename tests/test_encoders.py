@@ -312,3 +312,12 @@ def test_probe_command_writes_the_issue_format(tmp_path):
     assert details["encoders"]["simclip:random"]["objects"]
     with pytest.raises(SystemExit):  # a committed result is not overwritten without --force
         probe.main(["--out", "README.md"])
+
+
+def test_the_cpu_and_smoke_presets_expect_simclips_token_width():
+    """The presets size `--dry-run` models by SimCLIP's token width; it must be the encoder's real one."""
+    from pivot_r.encoders import make_image_encoder
+    from pivot_r.models.config import PRESETS
+
+    width = make_image_encoder("simclip:random").dim
+    assert PRESETS["cpu"].token_dim == PRESETS["smoke"].token_dim == width

@@ -183,7 +183,7 @@ def test_presets_and_the_paper_size():
     model = make_model("pivot_r", paper, paper.token_dim, paper.text_dim)
     assert len(model.scene_module) == 12 and len(model.action_module) == 3
     assert 25e6 < model.num_trainable() < 40e6, model.num_trainable()   # the paper: 30 M
-    sizes = {p: make_model("pivot_r", PRESETS[p], 298, 384).num_trainable() for p in PRESETS}
+    sizes = {p: make_model("pivot_r", PRESETS[p], 340, 384).num_trainable() for p in PRESETS}
     assert sizes["smoke"] < sizes["cpu"] < sizes["paper"]
     # configs round-trip through the plain dicts that checkpoints store
     assert ModelConfig.from_dict(paper.to_dict()) == paper

@@ -110,14 +110,14 @@ PAPER = ModelConfig()
 # than overfit, and dropout costs a tenth of a CPU training step.
 CPU = ModelConfig(
     scene_layers=4, action_layers=2, d_model=128, heads=4, ffn_mult=2.0, dropout=0.0, history=3,
-    token_dim=298, text_dim=384,    # SimCLIP tokens (256 ViT + 42 keypoint channels) and MiniLM tokens
+    token_dim=340, text_dim=384,    # SimCLIP tokens (256 ViT + 6 keypoint channels x 14 keypoints) and MiniLM tokens
     lr=5e-4, weight_decay=0.01, warmup_steps=300, batch_size=64, steps=5000,
     log_every=10, eval_every=500, val_batches=20, checkpoint_every=250,
 )
 
 SMOKE = ModelConfig(
     scene_layers=1, action_layers=1, d_model=32, heads=2, ffn_mult=2.0, dropout=0.1, history=3,
-    token_dim=298, text_dim=384,
+    token_dim=340, text_dim=384,
     lr=1e-3, weight_decay=0.0, warmup_steps=5, batch_size=16, steps=30,
     log_every=1, eval_every=10, val_batches=2, checkpoint_every=10,
 )

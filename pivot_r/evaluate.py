@@ -101,6 +101,9 @@ class EvalConfig:
             raise ValueError(f"--episodes (per level) must be an integer >= 1, not {self.episodes!r}")
         if self.parser not in PARSERS:
             raise ValueError(f"unknown parser {self.parser!r}; choose one of: {', '.join(PARSERS)}")
+        if self.parser == "hf-vlm":  # it needs a model directory per worker, which evaluation does not pass yet
+            raise ValueError("the hf-vlm parser is not wired into evaluation yet; use oracle, grounded or smollm, "
+                             "or measure it with python -m pivot_r.parse --parser hf-vlm --model-dir DIR")
         levels, skills = check_arguments(list(self.levels), list(self.skills), int(self.episodes), self.variation,
                                          workers=self.workers, image_size=self.image_size,
                                          control_hz=self.control_hz, phrasing=PHRASING, seed=self.seed)
@@ -770,6 +773,9 @@ def _resolve(args) -> tuple[Callable, dict, TrainingData | None]:
         if args.control_hz is not None and not math.isclose(args.control_hz, kwargs["control_hz"]):
             raise ValueError(f"--control-hz {args.control_hz}: the checkpoint was trained at {kwargs['control_hz']} "
                              "Hz and evaluates at its own rate")
+        if args.image_size is not None and args.image_size != kwargs.get("image_size", args.image_size):
+            raise ValueError(f"--image-size {args.image_size}: the checkpoint's features were cached from "
+                             f"{kwargs['image_size']}-px frames, and it is evaluated on frames of that size")
     else:
         factory = REFERENCE_POLICIES[args.policy]
         data = training_data(args.dataset) if args.dataset else None

@@ -71,10 +71,12 @@ def commands(cfg: RunConfig) -> dict[str, list[list[str]]]:
                                str(cfg.workers), "--image-size", "224", "--out", str(cfg.dataset)])
     if cfg.encoder == "simclip":
         out["pretrain"].append([*py, "pivot_r.encoders.pretrain", "--minutes", f"{cfg.pretrain_minutes:g}",
-                                "--out", str(simclip), "--resume"])
-    if not (RESULTS_DIR / "encoder_probe.json").exists():
+                                "--frames", "20000", "--threads", "1", "--out", str(simclip), "--resume"])
+    probe = RESULTS_DIR / "encoder_probe.json"
+    if not probe.exists() or cfg.encoder not in json.loads(probe.read_text()).get("encoders", {}):
+        # (re)probe until the result holds the encoder this run trains on, not an earlier checkpoint
         out["probe"].append([*py, "pivot_r.encoders.probe", "--encoders", cfg.encoder, f"{cfg.encoder}:random",
-                             "--default", cfg.encoder])
+                             "--default", cfg.encoder, "--threads", "1", "--force"])
     torchrun = [*cfg.python, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", str(cfg.workers)]
     for m in cfg.models:
         out["train"].append([*torchrun, "-m", "pivot_r.train", "--model", m, "--preset", cfg.preset, "--dataset",
@@ -102,7 +104,9 @@ def write_tables(cfg: RunConfig, command: str) -> tuple[Path, Path]:
     gen = generalization_table(gen_runs, cfg.preset, command)
     paths = RESULTS_DIR / "main_table.json", RESULTS_DIR / "generalization.json"
     for path, payload in zip(paths, (table, gen)):
-        path.write_text(json.dumps(payload, indent=1) + "\n")
+        tmp = path.with_suffix(".tmp")
+        tmp.write_text(json.dumps(payload, indent=1) + "\n")
+        tmp.replace(path)
     return paths
 
 

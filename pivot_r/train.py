@@ -341,6 +341,7 @@ def train(args) -> dict:
         metrics.write_json({"step": step, "best_val_loss": best if best < math.inf else None, "finished": final})
 
     model.train()
+    start_step = step
     bar = tqdm(total=cfg.steps, initial=step, desc=f"train {args.model}", unit="step", disable=not dist.main)
     window, t_window, t0 = [], time.perf_counter(), time.perf_counter()
     while step < cfg.steps:
@@ -376,10 +377,11 @@ def train(args) -> dict:
                     bar.set_postfix(loss=f"{mean[0]:.3f}", act=f"{mean[1]:.3f}")
                 window, t_window = [], now
             bar.update(1)
-            if step % cfg.eval_every == 0 or step % cfg.checkpoint_every == 0:
+            if step < cfg.steps and (step % cfg.eval_every == 0 or step % cfg.checkpoint_every == 0):
                 evaluate_and_save(final=False)
     bar.close()
-    evaluate_and_save(final=True)
+    if step > start_step or not last.exists():  # a finished run resumed again leaves its files as they are
+        evaluate_and_save(final=True)
     dist.barrier()
     dist.close()
     return {"step": step, "best_val_loss": best, "out": str(out)}

@@ -247,6 +247,7 @@ def test_a_torn_last_line_is_cut_off_and_a_damaged_one_refused(tmp_path):
 
 @pytest.mark.parametrize("kwargs, message", [
     ({"parser": "gpt"}, "unknown parser 'gpt'; choose one of: oracle, grounded"),
+    ({"parser": "hf-vlm"}, "hf-vlm parser is not wired into evaluation yet"),
     ({"variation": "dark"}, "unknown variation 'dark'"),
     ({"levels": (5,)}, "unknown instruction level 5"),
     ({"skills": ("fly",)}, "unknown skill 'fly'"),
@@ -260,7 +261,6 @@ def test_bad_arguments_are_refused(kwargs, message):
 
 
 def test_grounded_parser_runs_in_the_loop(tmp_path):
-    pytest.importorskip("pivot_r.vlm.grounded", reason="the grounded parser has not landed yet")
     s = evaluate(ExpertPolicy, tmp_path / "grounded", parser="grounded", levels=(2,), episodes=2, image_size=64,
                  progress=False)
     assert s["parser"]["name"] == "grounded" and not s["parser"]["privileged"]

@@ -53,3 +53,17 @@ def test_bad_arguments_are_refused_before_any_work(argv, tmp_path):
 def test_make_parser_names_the_choices():
     with pytest.raises(ValueError, match="grounded"):
         make_parser("gpt")
+
+
+def test_a_parser_that_is_not_privileged_never_receives_the_simulators_info():
+    seen = []
+
+    class Peek(PrimitiveParser):
+        name = "peek"
+
+        def parse(self, obs: Observation) -> Parse:
+            seen.append(obs.info)
+            return Parse(None)
+
+    Peek()(Observation("pick the apple", [], info={"primitive": "secret"}))
+    assert seen == [None]

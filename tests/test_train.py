@@ -156,6 +156,10 @@ def test_resume_continues_bit_for_bit(data):
     la = [r["loss"] for r in rows(straight) if "loss" in r]
     lb = [r["loss"] for r in rows(halves) if "loss" in r]
     assert la == lb and len(la) == 8
+    # a finished run resumed again (the pipeline reruns every stage) leaves its checkpoint byte for byte
+    before = (halves / "last.pt").read_bytes()
+    tr.main(args_for(data, halves, "--resume", steps=8))
+    assert (halves / "last.pt").read_bytes() == before
 
 
 def test_refuses_to_overwrite_or_to_resume_a_different_run(data):
@@ -181,3 +185,17 @@ def test_two_processes_under_torchrun_with_gloo(data):
     meta = json.loads((out / "metrics.json").read_text())
     assert meta["run"]["world_size"] == 2 and meta["finished"]
     assert len([r for r in meta["history"] if "loss" in r]) == 3  # rank 0 alone wrote the metrics
+
+
+def test_a_trained_checkpoint_is_evaluated_closed_loop_end_to_end(data):
+    """The smoke preset trained, then `python -m pivot_r.evaluate --ckpt` through worker processes: the real
+    checkpoint path, with seeds its dataset lacks and the held-out phrasings."""
+    from pivot_r import evaluate as ev
+
+    out = data["root"] / "e2e"
+    tr.main(args_for(data, out, steps=3))
+    assert ev.main(["--ckpt", str(out / "last.pt"), "--levels", "1", "--skills", "pick", "--episodes", "2",
+                    "--workers", "2", "--out", str(out / "eval")]) == 0
+    s = ev.load_summary(out / "eval")
+    assert s["episodes"] == 2 and s["parser"]["name"] == "oracle" and s["parser"]["privileged"]
+    assert 0 <= s["success"]["level_1"] <= 100 and s["ms_per_step"]["policy"]["mean"] > 0

@@ -353,6 +353,8 @@ def pretrain(cfg: PretrainConfig, out: str | Path, resume: bool = False, bank_pa
         bar.close()
         if old_term is not None:
             signal.signal(signal.SIGTERM, old_term)
+    if step == session_start_step and log and Path(out).exists():  # nothing trained: leave the files as they are
+        return summary(log[-1]) | {"stopped_early": progress_now() < 1.0}
     if not log or log[-1].get("step") != step:
         ev = {"step": step, "train_seconds": round(elapsed, 1), **{k: round(v, 4) for k, v in running.items()},
               **evaluate(model, bank.rgb, targets, held_idx)}

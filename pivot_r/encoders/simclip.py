@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 from pathlib import Path
 
 import open_clip
@@ -149,8 +148,9 @@ def save_checkpoint(model: SimCLIP, path: str | Path, train: dict | None = None)
     path.parent.mkdir(parents=True, exist_ok=True)
     blob = {"format": FORMAT, "version": 1, "arch": model.arch, "model_cfg": model_config(model.arch),
             "state_dict": model.state_dict(), "train": train or {}}
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
+    # A fixed temporary name: torch names the archive inside the file after the file, and the encoder's identity is
+    # the file's hash, so the same weights must give the same bytes whenever they are saved.
+    tmp = path.with_name(f".{path.name}.tmp")
     try:
         torch.save(blob, tmp)
         os.replace(tmp, path)

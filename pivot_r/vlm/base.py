@@ -14,7 +14,7 @@ Parsers differ in what they may look at:
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -35,7 +35,7 @@ class Observation:
     rgb: np.ndarray | None = None          # (H, W, 3) uint8 policy-camera image
     state: np.ndarray | None = None        # (7,) end effector x, y, z, roll, pitch, yaw, gripper opening
     history: list[np.ndarray] = field(default_factory=list)  # earlier states, oldest first
-    info: dict | None = None               # privileged: the oracle only
+    info: dict | None = None               # privileged: only a parser with `privileged = True` receives it
 
     @classmethod
     def from_env(cls, obs: dict, info: dict, history: list[np.ndarray] | None = None) -> "Observation":
@@ -81,6 +81,8 @@ class PrimitiveParser(ABC):
 
     def __call__(self, obs: Observation) -> Parse:
         self.calls += 1
+        if not self.privileged:  # the simulator's own view (progress, target, plan) is for the oracle only
+            obs = replace(obs, info=None)
         try:
             result = self.parse(obs)
         except NoMatchingObject as e:  # a clear, counted answer: the previous primitive (if any) stays

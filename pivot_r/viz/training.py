@@ -1,0 +1,429 @@
+"""Figures and tables for notebooks 04 (encoders, the world model, training) and 05 (closed-loop evaluation).
+
+Everything here reads what the commands write, or the same dicts in memory, so a notebook shows a committed
+result and a small live run the same way:
+    metrics.csv            `python -m pivot_r.train`            -> read_metrics, loss_curves
+    <out>.log.csv          `python -m pivot_r.encoders.pretrain` -> pretrain_curves
+    encoder_probe.json     `python -m pivot_r.encoders.probe`    -> probe_table, probe_bars
+    the presets            `pivot_r.models.config.PRESETS`       -> preset_sizes, module_sizes, attention_parameters
+    results.json, episodes.jsonl, main_table.json, generalization.json   `python -m pivot_r.evaluate`, the
+                           pipeline -> main_frame, generalization_frame, beside, success_bars, timing_frame,
+                           per_skill_frame, failure_table, read_episodes, replay_frames (frame_strip)
+
+`PAPER_MAIN` and `PAPER_GENERALIZATION` are the paper's own numbers (SeaWave; its main results table and its
+generalisation table), kept to be shown beside ours; nothing here measures them.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Callable, Mapping, Sequence
+
+import matplotlib.pyplot as plt
+import numpy as np
+import pandas as pd
+
+# ------------------------------------------------------------------------------------ the paper's numbers
+LEVEL_COLUMNS = ("level_1", "level_2", "level_3", "level_4")
+VARIATION_COLUMNS = ("seen", "unseen_table", "changing_light", "more_distractors")
+# Success (%) per instruction level, their mean, and the time to execute one step (ms, RTX 4090): the paper's
+# main results table, for the models this project rebuilds and for Surfer, the best baseline there (our
+# gr1 is a GR-1 / Surfer-style model: a world model of the next frame).
+PAPER_MAIN: dict[str, dict[str, float]] = {
+    "pivot_r": {"level_1": 88.06, "level_2": 77.55, "level_3": 73.33, "level_4": 57.82, "mean": 74.19, "ms_per_step": 27},
+    "rt1": {"level_1": 67.38, "level_2": 49.47, "level_3": 38.95, "level_4": 34.74, "mean": 47.64, "ms_per_step": 21},
+    "bcz": {"level_1": 41.05, "level_2": 32.63, "level_3": 23.16, "level_4": 25.26, "mean": 30.53, "ms_per_step": 12},
+    "gr1": {"level_1": 77.08, "level_2": 55.56, "level_3": 37.31, "level_4": 34.33, "mean": 51.07, "ms_per_step": 35},
+    "surfer": {"level_1": 74.74, "level_2": 61.05, "level_3": 45.26, "level_4": 37.89, "mean": 54.74, "ms_per_step": 24},
+}
+# Success (%) on levels 2-4 under each variation: the paper's generalisation table (it gives no mean column).
+PAPER_GENERALIZATION: dict[str, dict[str, float]] = {
+    "pivot_r": {"seen": 69.57, "unseen_table": 59.17, "changing_light": 61.67, "more_distractors": 55.83},
+    "rt1": {"seen": 41.05, "unseen_table": 38.33, "changing_light": 40.83, "more_distractors": 35.00},
+    "bcz": {"seen": 27.02, "unseen_table": 19.17, "changing_light": 18.33, "more_distractors": 21.67},
+    "gr1": {"seen": 42.40, "unseen_table": 40.83, "changing_light": 35.00, "more_distractors": 37.50},
+    "surfer": {"seen": 48.07, "unseen_table": 46.67, "changing_light": 45.83, "more_distractors": 40.83},
+}
+LABELS = {"pivot_r": "PIVOT-R", "rt1": "RT-1", "bcz": "BC-Z", "gr1": "GR-1", "surfer": "Surfer",
+          "expert": "expert (privileged)", "zeros": "zeros"}
+COLORS = {"pivot_r": "#d62728", "rt1": "#1f77b4", "bcz": "#2ca02c", "gr1": "#9467bd", "surfer": "#8c564b",
+          "expert": "#7f7f7f", "zeros": "#bcbd22"}
+COLUMN_TITLES = {"level_1": "Level 1", "level_2": "Level 2", "level_3": "Level 3", "level_4": "Level 4",
+                 "mean": "Mean", "ms_per_step": "ms/step", "episodes_per_level": "episodes/level", "seen": "Seen",
+                 "unseen_table": "Unseen table", "changing_light": "Changing light",
+                 "more_distractors": "More distractors"}
+
+
+def label(model: str) -> str:
+    return LABELS.get(model, model)
+
+
+def color(model: str, i: int = 0) -> str:
+    return COLORS.get(model, plt.get_cmap("tab10").colors[(i + 5) % 10])
+
+
+# ------------------------------------------------------------------------------------------- training
+def read_metrics(source) -> pd.DataFrame:
+    """A run's metrics.csv (the run folder or the file) as numbers; empty cells (a training row has no
+    validation loss, a baseline no scene loss) become NaN."""
+    path = Path(source)
+    path = path / "metrics.csv" if path.is_dir() else path
+    if not path.is_file():
+        raise ValueError(f"{source}: no metrics.csv there (train with `python -m pivot_r.train --out {source}`)")
+    return pd.read_csv(path).apply(pd.to_numeric, errors="coerce")
+
+
+def _frame(source) -> pd.DataFrame:
+    return source if isinstance(source, pd.DataFrame) else read_metrics(source)
+
+
+def loss_curves(runs: Mapping[str, object], smooth: int = 1, size: tuple[float, float] = (11.0, 3.4)):
+    """Two panels: L_act (every model) and L_scene (the models that predict a scene), per step. Lines are the
+    training losses (a rolling mean over `smooth` logged rows), dots the validation losses on held-out demos.
+    `runs`: model name -> run folder, metrics.csv or its DataFrame."""
+    if not runs:
+        raise ValueError("loss_curves needs at least one run")
+    fig, axes = plt.subplots(1, 2, figsize=size)
+    panels = (("loss_act", "L_act: cross-entropy over 7 x 256 bins"),
+              ("loss_scene", "L_scene: MSE of F_M' to the target frame's tokens"))
+    for i, (name, source) in enumerate(runs.items()):
+        df = _frame(source)
+        train = df[df["loss"].notna()] if "loss" in df else df.iloc[:0]
+        val = df[df["val_loss"].notna()] if "val_loss" in df else df.iloc[:0]
+        for ax, (key, _) in zip(axes, panels):
+            if key not in train or train[key].isna().all():
+                continue  # a model without a scene prediction has no L_scene
+            y = train[key].rolling(max(1, smooth), min_periods=1).mean()
+            ax.plot(train["step"], y, color=color(name, i), lw=1.4, label=f"{label(name)} (train)")
+            vkey = f"val_{key}"
+            if vkey in val and val[vkey].notna().any():
+                ax.plot(val["step"], val[vkey], "o", color=color(name, i), ms=4, mec="black", mew=0.5,
+                        label=f"{label(name)} (valid)")
+    for ax, (_, title) in zip(axes, panels):
+        ax.set_title(title, fontsize=9)
+        ax.set_xlabel("training step")
+        if ax.lines:
+            ax.legend(fontsize=7)
+        else:
+            ax.text(0.5, 0.5, "no run with this loss", ha="center", va="center", transform=ax.transAxes)
+    axes[0].set_ylabel("loss")
+    fig.tight_layout()
+    return fig
+
+
+def pretrain_curves(log, size: tuple[float, float] = (11.0, 3.0)):
+    """SimCLIP's pretraining log (<out>.log.csv, or its DataFrame): held-out caption<->frame top-1 retrieval beside
+    its chance level, the keypoint head's error (pixels of a 224-px frame) and the gripper head's (cm), over
+    training minutes."""
+    df = log if isinstance(log, pd.DataFrame) else pd.read_csv(log)
+    if df.empty:
+        raise ValueError(f"{log}: the pretraining log has no rows yet")
+    minutes = df["train_seconds"] / 60.0
+    fig, axes = plt.subplots(1, 3, figsize=size)
+    axes[0].plot(minutes, 100 * df["retrieval_top1"], "o-", color="#d62728", ms=3, label="held-out top-1")
+    axes[0].plot(minutes, 100 * df["chance"], "--", color="black", lw=1, label="chance")
+    axes[0].set_ylabel("%")
+    axes[0].set_title("caption <-> frame retrieval", fontsize=9)
+    axes[0].legend(fontsize=7)
+    axes[1].plot(minutes, df["kp_px"], "o-", color="#1f77b4", ms=3)
+    axes[1].set_title("object keypoints: median error (px of 224)", fontsize=9)
+    axes[2].plot(minutes, df["grip_cm"], "o-", color="#2ca02c", ms=3)
+    axes[2].set_title("gripper position: median error (cm)", fontsize=9)
+    for ax in axes:
+        ax.set_xlabel("training minutes")
+        ax.set_xlim(left=0)
+        ax.set_ylim(bottom=0)
+    fig.tight_layout()
+    return fig
+
+
+# --------------------------------------------------------------------------------------------- probes
+def probe_table(result, source: str = "") -> pd.DataFrame:
+    """encoder_probe.json (a path or its dict) as one row per encoder: median held-out errors in cm."""
+    if not isinstance(result, Mapping):
+        import json
+
+        result = json.loads(Path(result).read_text())
+    encoders = result.get("encoders") or {}
+    if not encoders:
+        raise ValueError("the probe result holds no encoders")
+    rows = [{"encoder": name, "objects cm": r["target_cm"], "gripper cm": r["gripper_cm"], "held-out frames": r["frames"],
+             **({"source": source} if source else {})} for name, r in encoders.items()]
+    return pd.DataFrame(rows).set_index("encoder")
+
+
+def probe_bars(table: pd.DataFrame, goal_cm: float = 2.0, size: tuple[float, float] = (8.0, 3.2)):
+    """Objects and gripper error per encoder (lower is better), with the goal as a dashed line."""
+    if table.empty:
+        raise ValueError("probe_bars needs at least one encoder")
+    sources = table["source"] if "source" in table.columns else [""] * len(table)
+    names = [f"{name}\n[{source}]" if source else str(name) for name, source in zip(table.index, sources)]
+    x = np.arange(len(table))
+    fig, ax = plt.subplots(figsize=size)
+    ax.bar(x - 0.2, table["objects cm"], 0.4, color="#1f77b4", edgecolor="black", lw=0.5, label="objects (median over objects)")
+    ax.bar(x + 0.2, table["gripper cm"], 0.4, color="#ff7f0e", edgecolor="black", lw=0.5, label="gripper")
+    ax.axhline(goal_cm, color="black", ls="--", lw=1, label=f"goal: {goal_cm:g} cm")
+    ax.set_xticks(x, names, fontsize=7)
+    ax.set_ylabel("median held-out error (cm)")
+    ax.set_title("ridge probe from frozen tokens to table positions", fontsize=9)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    return fig
+
+
+# ------------------------------------------------------------------------------------------ model sizes
+def trainable(module) -> int:
+    return sum(p.numel() for p in module.parameters() if p.requires_grad)
+
+
+def attention_parameters(model) -> int:
+    """Trainable weights inside the attention layers (query, key/value and output projections) of a model."""
+    from ..models.blocks import Attention
+
+    return sum(trainable(m) for m in model.modules() if isinstance(m, Attention))
+
+
+def module_sizes(model) -> dict[str, int]:
+    """Trainable parameters per top-level part of a policy (what `python -m pivot_r.train --dry-run` lists)."""
+    sizes = {name: trainable(child) for name, child in model.named_children()}
+    sizes.update({name: p.numel() for name, p in model.named_parameters(recurse=False) if p.requires_grad})
+    return {k: v for k, v in sizes.items() if v}
+
+
+def preset_sizes(presets: Mapping[str, object], models: Sequence[str] = ("pivot_r", "rt1", "bcz", "gr1")) -> pd.DataFrame:
+    """Trainable parameters (millions) of each model under each preset, at the preset's default token widths,
+    with PIVOT-R's scene and action modules and the share of all weights that sit in attention layers."""
+    from ..models import make_model
+
+    rows = []
+    for preset_name, cfg in presets.items():
+        for name in models:
+            model = make_model(name, cfg, cfg.token_dim, cfg.text_dim)
+            sizes = module_sizes(model)
+            total = model.num_trainable()
+            rows.append({"preset": preset_name, "model": label(name), "d_model": cfg.d_model,
+                         "LS + LA": f"{cfg.scene_layers} + {cfg.action_layers}", "ffn_mult": cfg.ffn_mult,
+                         "total M": total / 1e6,
+                         "scene module M": sizes.get("scene_module", 0) / 1e6 if name == "pivot_r" else np.nan,
+                         "action module M": sizes.get("action_module", 0) / 1e6 if name == "pivot_r" else np.nan,
+                         "attention M": attention_parameters(model) / 1e6})
+    return pd.DataFrame(rows).set_index(["preset", "model"])
+
+
+# ------------------------------------------------------------------------------------------- tables
+def _titled(df: pd.DataFrame) -> pd.DataFrame:
+    return df.rename(columns=COLUMN_TITLES)
+
+
+def main_frame(table: Mapping, columns: Sequence[str] | None = None) -> pd.DataFrame:
+    """main_table.json (or `evaluate.main_table`'s dict) as a DataFrame: one row per model, success in %.
+    `columns` default: the levels any model has, then mean, ms_per_step and episodes_per_level."""
+    models = table.get("models") or {}
+    if not models:
+        raise ValueError("the table holds no models")
+    if columns is None:
+        levels = [c for c in LEVEL_COLUMNS if any(c in row for row in models.values())]
+        columns = (*levels, "mean", "ms_per_step", "episodes_per_level")
+    rows = {label(m): {c: (np.nan if row.get(c) is None else row[c]) for c in columns} for m, row in models.items()}
+    return _titled(pd.DataFrame.from_dict(rows, orient="index")[list(columns)].astype(float))
+
+
+def generalization_frame(table: Mapping) -> pd.DataFrame:
+    """generalization.json (or `evaluate.generalization_table`'s dict): one row per model, one column per
+    variation (mean success over the table's levels), their mean and the policy's ms per step."""
+    models = table.get("models") or {}
+    if not models:
+        raise ValueError("the table holds no models")
+    present = [v for v in VARIATION_COLUMNS if any(v in row for row in models.values())]
+    return main_frame(table, (*present, "mean", "ms_per_step", "episodes_per_level"))
+
+
+def paper_frame(paper: Mapping[str, Mapping[str, float]] = PAPER_MAIN) -> pd.DataFrame:
+    """One of the paper's tables (PAPER_MAIN or PAPER_GENERALIZATION) as a DataFrame like `main_frame`'s."""
+    rows = {label(m): dict(v) for m, v in paper.items()}
+    return _titled(pd.DataFrame.from_dict(rows, orient="index").astype(float))
+
+
+def beside(ours: pd.DataFrame, paper: pd.DataFrame, ours_name: str = "ours") -> pd.DataFrame:
+    """Each column of ours next to the paper's same column (columns both share), every model of either."""
+    shared = [c for c in ours.columns if c in paper.columns]
+    if not shared:
+        raise ValueError(f"no column in common between {list(ours.columns)} and {list(paper.columns)}")
+    both = pd.concat({ours_name: ours[shared], "paper": paper[shared]}, axis=1)
+    both = both.swaplevel(axis=1)[shared]
+    order = list(ours.index) + [m for m in paper.index if m not in ours.index]
+    return both.reindex(order)
+
+
+def success_bars(frames: Mapping[str, pd.DataFrame], columns: Sequence[str], title: str = "",
+                 size: tuple[float, float] = (10.0, 3.4)):
+    """Grouped bars: one group per column (levels or variations), one bar per (source, model). The first
+    source is drawn solid, later ones (e.g. "paper") hatched and lighter. `frames`: source -> a table from
+    `main_frame` / `paper_frame` (titled columns or raw keys)."""
+    cols = [COLUMN_TITLES.get(c, c) for c in columns]
+    bars = []
+    for s, (source, df) in enumerate(frames.items()):
+        for model in df.index:
+            key = next((k for k, v in LABELS.items() if v == model), model)
+            bars.append((source, s, model, key, [df.loc[model].get(c, np.nan) for c in cols]))
+    if not bars:
+        raise ValueError("success_bars needs at least one table with a model")
+    width = 0.84 / len(bars)
+    fig, ax = plt.subplots(figsize=size)
+    for i, (source, s, model, key, values) in enumerate(bars):
+        ax.bar(np.arange(len(cols)) + (i - (len(bars) - 1) / 2) * width, values, width, color=color(key, i),
+               alpha=1.0 if s == 0 else 0.45, hatch=None if s == 0 else "//", edgecolor="black", lw=0.5,
+               label=f"{model} ({source})")
+    for patch in ax.patches:  # a bar of height 0 is invisible: say it is there
+        if patch.get_height() == 0:
+            ax.text(patch.get_x() + patch.get_width() / 2, 1, "0", ha="center", va="bottom", fontsize=6)
+    ax.set_xticks(range(len(cols)), cols)
+    ax.set_ylim(0, 105)
+    ax.set_ylabel("success (%)")
+    ax.set_title(title, fontsize=9)
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.0, 1.0))
+    fig.tight_layout()
+    return fig
+
+
+def restrict_levels(summary: Mapping, levels: Sequence[int]) -> dict:
+    """An evaluation summary whose success keeps only some levels, its mean recomputed over them (the
+    generalisation table uses levels 2-4 of a run that also has level 1)."""
+    keep = [lv for lv in summary["levels"] if lv in levels]
+    if not keep:
+        raise ValueError(f"the run evaluated levels {summary['levels']}, none of {list(levels)}")
+    success = {f"level_{lv}": summary["success"][f"level_{lv}"] for lv in keep}
+    rates = [v for v in success.values() if v is not None]
+    success["mean"] = round(float(np.mean(rates)), 2) if rates else None
+    return {**summary, "levels": keep, "success": success}
+
+
+def timing_frame(summaries: Mapping[str, Mapping]) -> pd.DataFrame:
+    """Milliseconds per control step, measured apart (mean and p95): the policy's whole `act` call, the
+    simulator's step (physics and rendering), the parser's call; and, within the policy, its own stages
+    (`PolicyRunner.timings`: image encoder, scene module, action module). `summaries`: model -> results.json."""
+    rows = {}
+    for model, s in summaries.items():
+        ms = s["ms_per_step"]
+        row = {f"{part} {stat}": ms[part][stat] for part in ("policy", "sim", "parser") for stat in ("mean", "p95")}
+        for stage in ("encoder", "scene", "action"):
+            stats = ms.get("policy_modules", {}).get(stage) or {}
+            row[f"{stage} mean"] = stats.get("mean") if stats.get("n") else None
+        rows[label(model)] = row
+    if not rows:
+        raise ValueError("no evaluation summaries to tabulate")
+    return pd.DataFrame.from_dict(rows, orient="index").astype(float)
+
+
+# ------------------------------------------------------------------------------------------- failures
+def per_skill_frame(summaries: Mapping[str, Mapping]) -> pd.DataFrame:
+    """Success (%) per skill, one column per model (`summaries`: model -> results.json dict), with the
+    episode count of each cell as 'successes/episodes' in a second column level."""
+    rows: dict[str, dict] = {}
+    for model, s in summaries.items():
+        for skill, r in s["per_skill"].items():
+            rows.setdefault(skill, {})[(label(model), "success %")] = r["success"]
+            rows[skill][(label(model), "n")] = f"{r['successes']}/{r['episodes']}"
+    if not rows:
+        raise ValueError("no per-skill results to tabulate")
+    df = pd.DataFrame.from_dict(rows, orient="index")
+    df.columns = pd.MultiIndex.from_tuples(df.columns)
+    return df
+
+
+def _plan_names(skill: str) -> list[str]:
+    from .. import primitives
+
+    return [p.name for p in primitives.plan(skill, "X", second="B", direction="left")]
+
+
+def _furthest(record: Mapping) -> tuple[int, list[str]]:
+    names = _plan_names(record["skill"])
+    k = int(record["furthest_primitive"])
+    if not 0 <= k < len(names):
+        raise ValueError(f"episode {record.get('key')}: furthest primitive {k} is outside its plan of {len(names)}")
+    return k, names
+
+
+def stopped_at(record: Mapping) -> str:
+    """Where a failed episode got to: 'k/n name', the plan's furthest current primitive (so k - 1 primitives
+    were completed and the k-th never was)."""
+    k, names = _furthest(record)
+    return f"{k + 1}/{len(names)} {names[k]}"
+
+
+def failure_table(records: Sequence[Mapping]) -> pd.DataFrame:
+    """Failed episodes counted by skill and by the primitive they stopped at ('k. name': the k-th primitive of
+    the skill's plan, never completed), from episode records (evaluate's episodes.jsonl), with each skill's plan;
+    a row per skill that failed at least once."""
+    failed = [r for r in records if not r["success"]]
+    if not failed:
+        return pd.DataFrame(columns=["failures", "plan"])
+    where = []
+    for r in failed:
+        k, names = _furthest(r)
+        where.append((k, f"{k + 1}. {names[k]}"))
+    df = pd.DataFrame({"skill": [r["skill"] for r in failed], "stopped at": [w for _, w in where]})
+    table = pd.crosstab(df["skill"], df["stopped at"])
+    table = table[sorted(table.columns, key=lambda c: (int(c.split(".")[0]), c))]
+    table.columns.name = "stopped at"
+    table.insert(0, "failures", table.sum(axis=1))
+    table["plan"] = [" > ".join(_plan_names(skill)) for skill in table.index]
+    return table
+
+
+def read_episodes(run) -> list[dict]:
+    """The episode records of an evaluation folder (its episodes.jsonl), in log order."""
+    from ..evaluate import LOG_NAME, read_log
+
+    path = Path(run)
+    path = path / LOG_NAME if path.is_dir() else path
+    if not path.is_file():
+        raise ValueError(f"{run}: no evaluation log there")
+    _, records, _ = read_log(path)
+    return list(records.values())
+
+
+def frame_strip(env, qpos: Sequence[np.ndarray], count: int = 6, cameras: Sequence[str] = ("overview",),
+                width: int = 320, height: int = 240) -> tuple[list[int], list[np.ndarray]]:
+    """`count` evenly spaced frames of a recorded episode (its qpos per step), rendered with the visual meshes from
+    each camera in turn: (steps, images), the images camera by camera (one grid row per camera with cols=count).
+    The env's episode state is overwritten (reset it before stepping again)."""
+    import mujoco
+
+    if count < 1 or len(qpos) == 0 or not cameras:
+        raise ValueError(f"frame_strip needs count >= 1, a non-empty qpos list and a camera (got {count}, "
+                         f"{len(qpos)} states, cameras {list(cameras)})")
+    env = env.unwrapped
+    steps = sorted({int(round(t)) for t in np.linspace(0, len(qpos) - 1, count)})
+    images = {camera: [] for camera in cameras}
+    for t in steps:
+        env.data.qpos[:] = qpos[t]
+        mujoco.mj_forward(env.model, env.data)
+        for camera in cameras:
+            images[camera].append(env.picture(camera, width=width, height=height))
+    return steps, [im for camera in cameras for im in images[camera]]
+
+
+def replay_frames(policy_factory: Callable, record: Mapping, *, image_size: int, control_hz: float,
+                  parser: str = "oracle", count: int = 6, **picture) -> tuple[dict, list[int], list[np.ndarray]]:
+    """Re-run one logged episode from its seed (evaluation is deterministic for a deterministic policy) and
+    render `count` frames of it: (the re-run's record, steps, images). Compare the record with the logged one
+    to check it is the same episode."""
+    from ..evaluate import EpisodeJob, EpisodeRunner
+
+    runner = EpisodeRunner({"image_size": image_size, "control_hz": control_hz, "parser": parser,
+                            "variation": record["variation"], "policy_factory": policy_factory})
+    try:
+        job = EpisodeJob(record["level"], record["skill"], record["episode"], record["seed"])
+        again, qpos = runner.run(job, record_qpos=True)
+        steps, images = frame_strip(runner.env, qpos, count, **picture)
+    finally:
+        runner.close()
+    return again, steps, images
+
+
+__all__ = ["PAPER_MAIN", "PAPER_GENERALIZATION", "LEVEL_COLUMNS", "VARIATION_COLUMNS", "label", "color",
+           "read_metrics", "loss_curves", "pretrain_curves", "probe_table", "probe_bars", "attention_parameters",
+           "module_sizes", "preset_sizes", "main_frame", "generalization_frame", "paper_frame", "beside",
+           "success_bars", "restrict_levels", "timing_frame", "per_skill_frame", "stopped_at", "failure_table", "read_episodes",
+           "frame_strip", "replay_frames"]

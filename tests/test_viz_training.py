@@ -1,0 +1,275 @@
+"""Notebook 04/05's figures and tables, drawn from real outputs: a few steps of `python -m pivot_r.train`, a
+few steps of SimCLIP pretraining, and closed-loop evaluations of the scripted expert and the zero policy.
+Each check compares what is drawn or tabulated with the numbers in the files it was drawn from."""
+from __future__ import annotations
+
+import matplotlib
+
+matplotlib.use("Agg")
+
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import pandas as pd  # noqa: E402
+import pytest  # noqa: E402
+import torch  # noqa: E402
+
+from pivot_r.viz import training as vt  # noqa: E402
+
+ENCODER = "simclip:random"
+
+
+@pytest.fixture(autouse=True)
+def _close_figures():
+    yield
+    plt.close("all")
+
+
+@pytest.fixture(scope="module", autouse=True)
+def one_thread():
+    saved = torch.get_num_threads()
+    torch.set_num_threads(1)  # two cores that other jobs keep busy: one thread is faster
+    yield
+    torch.set_num_threads(saved)
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    """metrics of PIVOT-R (both losses) and RT-1 (action loss only), trained a few smoke steps."""
+    from pivot_r import train as tr
+    from pivot_r.collect import collect
+    from pivot_r.encoders import make_image_encoder
+    from pivot_r.encoders.cache import build_cache
+
+    root = tmp_path_factory.mktemp("viz_train")
+    data = root / "x.hdf5"
+    summary = collect(levels=[1], skills=["pick"], episodes=3, seed=0, out=data, workers=1, image_size=64,
+                      valid_fraction=0.34, progress=False)
+    assert summary["kept"] == 3, summary
+    cache = build_cache(data, make_image_encoder(ENCODER), root / "x.cache.h5", progress=False)
+    out = {}
+    for model, steps in (("pivot_r", 6), ("rt1", 4)):
+        out[model] = root / model
+        assert tr.main(["--model", model, "--preset", "smoke", "--dataset", str(data), "--cache", str(cache),
+                        "--image-encoder", ENCODER, "--out", str(out[model]), "--steps", str(steps),
+                        "--threads", "1", "--set", "eval_every=3"]) == 0
+    return out
+
+
+@pytest.fixture(scope="module")
+def evaluations(tmp_path_factory):
+    """Closed-loop runs of the expert (privileged) and of zeros on levels 1-2, two episodes each (pick, place)."""
+    from pivot_r.evaluate import evaluate
+    from pivot_r.expert_policy import ExpertPolicy, ZeroPolicy
+
+    root = tmp_path_factory.mktemp("viz_eval")
+    small = dict(levels=(1, 2), episodes=2, image_size=64, workers=1, progress=False)
+    return {"expert": (root / "expert", evaluate(ExpertPolicy, root / "expert", policy_name="expert", **small)),
+            "zeros": (root / "zeros", evaluate(ZeroPolicy, root / "zeros", policy_name="zeros", **small))}
+
+
+# ------------------------------------------------------------------------------------------- training
+def test_loss_curves_draw_the_logged_losses(runs):
+    pivot = vt.read_metrics(runs["pivot_r"])
+    rt1 = vt.read_metrics(runs["rt1"] / "metrics.csv")
+    assert pivot["loss_scene"].notna().any() and rt1["loss_scene"].isna().all()
+    fig = vt.loss_curves({"pivot_r": runs["pivot_r"], "rt1": rt1})
+    act, scene = fig.axes
+    lines = {line.get_label(): line for line in act.lines}
+    assert set(lines) == {"PIVOT-R (train)", "PIVOT-R (valid)", "RT-1 (train)", "RT-1 (valid)"}
+    train = pivot[pivot["loss"].notna()]
+    np.testing.assert_allclose(lines["PIVOT-R (train)"].get_ydata(), train["loss_act"])
+    np.testing.assert_allclose(lines["PIVOT-R (train)"].get_xdata(), train["step"])
+    val = pivot[pivot["val_loss"].notna()]
+    assert len(val) == 2  # at step 3 and at the end (eval_every=3)
+    np.testing.assert_allclose(lines["PIVOT-R (valid)"].get_ydata(), val["val_loss_act"])
+    # RT-1 has no scene prediction: the L_scene panel shows PIVOT-R only
+    assert {line.get_label() for line in scene.lines} == {"PIVOT-R (train)", "PIVOT-R (valid)"}
+    smoothed = vt.loss_curves({"pivot_r": pivot}, smooth=3).axes[0].lines[0].get_ydata()
+    np.testing.assert_allclose(smoothed[2], train["loss_act"].iloc[:3].mean())
+
+
+def test_read_metrics_and_loss_curves_refuse_missing_runs(tmp_path):
+    with pytest.raises(ValueError, match="no metrics.csv"):
+        vt.read_metrics(tmp_path)
+    with pytest.raises(ValueError, match="at least one run"):
+        vt.loss_curves({})
+
+
+def test_pretrain_curves_from_a_real_pretraining_log(tmp_path):
+    import pandas as pd
+
+    from pivot_r.encoders.pretrain import PretrainConfig, log_path, pretrain
+
+    cfg = PretrainConfig(steps=3, frames=32, batch_size=16, heldout=4, warmup_steps=1, eval_every_s=0.0,
+                         bank_image_size=56)
+    pretrain(cfg, tmp_path / "tiny.pt", bank_path=tmp_path / "bank.h5", progress=False)
+    log = pd.read_csv(log_path(tmp_path / "tiny.pt"))
+    assert len(log) == 3
+    fig = vt.pretrain_curves(log_path(tmp_path / "tiny.pt"))
+    retrieval, keypoints, gripper = fig.axes
+    np.testing.assert_allclose(retrieval.lines[0].get_ydata(), 100 * log["retrieval_top1"])
+    np.testing.assert_allclose(retrieval.lines[1].get_ydata(), 100 * log["chance"])
+    np.testing.assert_allclose(keypoints.lines[0].get_ydata(), log["kp_px"])
+    np.testing.assert_allclose(gripper.lines[0].get_xdata(), log["train_seconds"] / 60)
+    with pytest.raises(ValueError, match="no rows"):
+        vt.pretrain_curves(log.iloc[:0])
+
+
+# --------------------------------------------------------------------------------------------- probes
+def test_probe_table_and_bars():
+    result = {"command": "python -m pivot_r.encoders.probe", "default": "simclip",
+              "encoders": {"simclip": {"target_cm": 3.5, "gripper_cm": 5.3, "frames": 600},
+                           "simclip:random": {"target_cm": 12.3, "gripper_cm": 9.0, "frames": 600}}}
+    table = vt.probe_table(result, "committed")
+    assert list(table.index) == ["simclip", "simclip:random"]
+    assert list(table.columns) == ["objects cm", "gripper cm", "held-out frames", "source"]
+    assert table.loc["simclip:random", "objects cm"] == 12.3 and table.loc["simclip", "held-out frames"] == 600
+    live = vt.probe_table({"encoders": {"simclip:random": {"target_cm": 15.0, "gripper_cm": 11.0, "frames": 40}}}, "live")
+    fig = vt.probe_bars(pd.concat([table, live]), goal_cm=2.0)
+    ax = fig.axes[0]
+    heights = [p.get_height() for p in ax.patches]
+    assert heights == [3.5, 12.3, 15.0, 5.3, 9.0, 11.0]  # objects bars, then gripper bars
+    assert [t.get_text() for t in ax.get_xticklabels()][2] == "simclip:random\n[live]"
+    goal = [line for line in ax.lines if line.get_label().startswith("goal")]
+    assert len(goal) == 1 and set(goal[0].get_ydata()) == {2.0}
+    with pytest.raises(ValueError, match="no encoders"):
+        vt.probe_table({"encoders": {}})
+
+
+# ------------------------------------------------------------------------------------------ model sizes
+def test_preset_sizes_explain_the_paper_preset():
+    from pivot_r.models import make_model
+    from pivot_r.models.config import PRESETS
+
+    paper = PRESETS["paper"]
+    table = vt.preset_sizes({"paper": paper, "smoke": PRESETS["smoke"]}, models=("pivot_r", "rt1"))
+    assert list(table.index) == [("paper", "PIVOT-R"), ("paper", "RT-1"), ("smoke", "PIVOT-R"), ("smoke", "RT-1")]
+    model = make_model("pivot_r", paper, paper.token_dim, paper.text_dim)
+    row = table.loc[("paper", "PIVOT-R")]
+    assert row["total M"] == pytest.approx(model.num_trainable() / 1e6)
+    # 15 blocks x (self- and cross-attention) x (q, k, v, out: 4 d^2 weights + 4 d biases) at d = 512: 31.5 M
+    d = paper.d_model
+    assert vt.attention_parameters(model) == 15 * 2 * (4 * d * d + 4 * d)
+    assert row["attention M"] == pytest.approx(31.51872)
+    assert row["scene module M"] + row["action module M"] < row["total M"]
+    assert np.isnan(table.loc[("paper", "RT-1"), "scene module M"])
+    sizes = vt.module_sizes(model)
+    assert {"scene_module", "action_module", "stem", "action_queries"} <= set(sizes)
+    assert sum(sizes.values()) == model.num_trainable()
+
+
+# ------------------------------------------------------------------------------------------- tables
+def test_main_frame_beside_the_paper_and_bars(evaluations):
+    from pivot_r.evaluate import main_table
+
+    table = main_table({name: out for name, (out, _) in evaluations.items()}, "smoke", "test")
+    ours = vt.main_frame(table)
+    assert list(ours.index) == ["expert (privileged)", "zeros"]
+    assert list(ours.columns) == ["Level 1", "Level 2", "Mean", "ms/step", "episodes/level"]
+    expert = evaluations["expert"][1]
+    assert ours.loc["expert (privileged)", "Level 2"] == expert["success"]["level_2"]
+    assert ours.loc["zeros", "ms/step"] == evaluations["zeros"][1]["ms_per_step"]["policy"]["mean"]
+    paper = vt.paper_frame()
+    assert paper.loc["PIVOT-R", "Mean"] == 74.19 and paper.loc["Surfer", "Mean"] == 54.74
+    both = vt.beside(ours, paper)
+    assert list(both.columns[:2]) == [("Level 1", "ours"), ("Level 1", "paper")]
+    assert list(both.index[:2]) == ["expert (privileged)", "zeros"] and "PIVOT-R" in both.index
+    assert both.loc["PIVOT-R", ("Mean", "paper")] == 74.19 and np.isnan(both.loc["PIVOT-R", ("Mean", "ours")])
+    fig = vt.success_bars({"ours": ours, "paper": paper.loc[["PIVOT-R"]]}, ["level_1", "level_2", "mean"])
+    ax = fig.axes[0]
+    assert len(ax.patches) == 3 * 3  # (2 of ours + 1 of the paper's) x 3 columns
+    zeros = sum(v == 0 for v in ours.loc["zeros", ["Level 1", "Level 2", "Mean"]])
+    assert sum(t.get_text() == "0" for t in ax.texts) == zeros  # empty bars are labelled
+    heights = [p.get_height() for p in ax.patches]
+    assert heights[:3] == [expert["success"]["level_1"], expert["success"]["level_2"], expert["success"]["mean"]]
+    assert heights[6:] == [88.06, 77.55, 74.19]
+    assert ax.patches[6].get_hatch() == "//" and ax.patches[0].get_hatch() is None
+
+
+def test_generalization_frame_and_restricted_levels(evaluations):
+    from pivot_r.evaluate import generalization_table
+
+    expert = evaluations["expert"][1]
+    level2 = vt.restrict_levels(expert, [2])
+    assert level2["levels"] == [2] and level2["success"] == {"level_2": expert["success"]["level_2"],
+                                                             "mean": expert["success"]["level_2"]}
+    with pytest.raises(ValueError, match="none of"):
+        vt.restrict_levels(expert, [4])
+    table = generalization_table({"expert": {"seen": level2}}, "smoke", "test")
+    frame = vt.generalization_frame(table)
+    assert list(frame.columns) == ["Seen", "Mean", "ms/step", "episodes/level"]
+    assert frame.loc["expert (privileged)", "Seen"] == expert["success"]["level_2"]
+    paper = vt.paper_frame(vt.PAPER_GENERALIZATION)
+    assert list(paper.columns) == ["Seen", "Unseen table", "Changing light", "More distractors"]
+    assert vt.beside(frame, paper).loc["PIVOT-R", ("Seen", "paper")] == 69.57
+
+
+def test_timing_frame_reads_the_measured_milliseconds(evaluations):
+    expert, zeros = evaluations["expert"][1], evaluations["zeros"][1]
+    frame = vt.timing_frame({"expert": expert, "zeros": zeros})
+    assert frame.loc["expert (privileged)", "sim mean"] == expert["ms_per_step"]["sim"]["mean"]
+    assert frame.loc["zeros", "policy p95"] == zeros["ms_per_step"]["policy"]["p95"]
+    # the expert times its whole step but has no encoder or modules; zeros times nothing of its own
+    assert np.isnan(frame.loc["expert (privileged)", "encoder mean"]) and np.isnan(frame.loc["zeros", "scene mean"])
+    with pytest.raises(ValueError, match="no evaluation"):
+        vt.timing_frame({})
+
+
+# ------------------------------------------------------------------------------------------- failures
+def test_per_skill_and_failure_tables(evaluations):
+    zeros_out, zeros = evaluations["zeros"]
+    records = vt.read_episodes(zeros_out)
+    assert len(records) == zeros["episodes"] == 4
+    skills = vt.per_skill_frame({"zeros": zeros, "expert": evaluations["expert"][1]})
+    for skill, r in zeros["per_skill"].items():
+        assert skills.loc[skill, ("zeros", "success %")] == r["success"]
+        assert skills.loc[skill, ("zeros", "n")] == f"{r['successes']}/{r['episodes']}"
+    table = vt.failure_table(records)
+    failed = [r for r in records if not r["success"]]
+    assert table["failures"].sum() == len(failed) and len(failed) >= 2
+    counts = table.drop(columns=["failures", "plan"])
+    assert (counts.sum(axis=1) == table["failures"]).all()
+    assert list(counts.columns) == sorted(counts.columns, key=lambda c: int(c.split(".")[0]))
+    pick = [r for r in failed if r["skill"] == "pick"]
+    assert pick and all(vt.stopped_at(r) == "1/3 close to" for r in pick)  # the still arm never reaches it
+    assert table.loc["pick", "1. close to"] == len(pick)
+    assert table.loc["pick", "plan"] == "close to > grasp > move up"
+    assert vt.failure_table([r for r in records if r["success"]]).empty
+    with pytest.raises(ValueError, match="outside its plan"):
+        vt.stopped_at({**pick[0], "furthest_primitive": 7})
+
+
+def test_frame_strip_renders_the_recorded_states(env):
+    from pivot_r.expert import Expert
+
+    env.reset(seed=2, options={"level": 1, "skill": "pick"})
+    first = env.picture("overview", width=160, height=120)
+    expert = Expert(env)
+    expert.reset()
+    qpos = [env.data.qpos.copy()]
+    for _ in range(12):
+        env.step(expert.act()[0])
+        qpos.append(env.data.qpos.copy())
+    last = env.picture("overview", width=160, height=120)
+    steps, images = vt.frame_strip(env, qpos, count=3, width=160, height=120)
+    assert steps == [0, 6, 12] and all(im.shape == (120, 160, 3) for im in images)
+    assert np.abs(images[0].astype(int) - first).mean() < 1.0
+    assert np.abs(images[-1].astype(int) - last).mean() < 1.0
+    assert np.abs(images[0].astype(int) - images[-1]).mean() > 0.5  # the arm moved
+    steps2, both = vt.frame_strip(env, qpos, count=3, cameras=("overview", "policy"), width=160, height=120)
+    assert steps2 == steps and len(both) == 6
+    np.testing.assert_array_equal(both[2], images[2])                      # overview row first ...
+    assert np.abs(both[3].astype(int) - both[0]).mean() > 5                # ... then the policy camera's
+    with pytest.raises(ValueError, match="count"):
+        vt.frame_strip(env, qpos, count=0)
+
+
+def test_replay_frames_reruns_the_logged_episode(evaluations):
+    from pivot_r.expert_policy import ExpertPolicy
+
+    out, summary = evaluations["expert"]
+    record = vt.read_episodes(out)[0]
+    again, steps, images = vt.replay_frames(ExpertPolicy, record, image_size=64, control_hz=10.0, count=4,
+                                            width=160, height=120)
+    assert (again["success"], again["steps"], again["seed"]) == (record["success"], record["steps"], record["seed"])
+    assert steps[0] == 0 and steps[-1] == record["steps"] and len(images) == 4

@@ -96,8 +96,6 @@ def test_read_metrics_and_loss_curves_refuse_missing_runs(tmp_path):
 
 
 def test_pretrain_curves_from_a_real_pretraining_log(tmp_path):
-    import pandas as pd
-
     from pivot_r.encoders.pretrain import PretrainConfig, log_path, pretrain
 
     cfg = PretrainConfig(steps=3, frames=32, batch_size=16, heldout=4, warmup_steps=1, eval_every_s=0.0,
@@ -273,3 +271,10 @@ def test_replay_frames_reruns_the_logged_episode(evaluations):
                                             width=160, height=120)
     assert (again["success"], again["steps"], again["seed"]) == (record["success"], record["steps"], record["seed"])
     assert steps[0] == 0 and steps[-1] == record["steps"] and len(images) == 4
+
+
+def test_shown_path_is_relative_inside_the_repository(tmp_path):
+    from pivot_r import config
+
+    assert str(vt.shown_path(config.ROOT / "data" / "results" / "x.json")) == "data/results/x.json"
+    assert vt.shown_path(tmp_path / "x.json") == tmp_path / "x.json"  # PIVOT_R_DATA outside the repository

@@ -53,6 +53,15 @@ COLUMN_TITLES = {"level_1": "Level 1", "level_2": "Level 2", "level_3": "Level 3
                  "more_distractors": "More distractors"}
 
 
+def shown_path(path) -> Path:
+    """A path as a notebook prints it: relative to the repository when it lies inside (PIVOT_R_DATA may move
+    data/ elsewhere)."""
+    from ..config import ROOT
+
+    path = Path(path)
+    return path.relative_to(ROOT) if path.is_relative_to(ROOT) else path
+
+
 def label(model: str) -> str:
     return LABELS.get(model, model)
 
@@ -422,7 +431,7 @@ def replay_frames(policy_factory: Callable, record: Mapping, *, image_size: int,
     return again, steps, images
 
 
-__all__ = ["PAPER_MAIN", "PAPER_GENERALIZATION", "LEVEL_COLUMNS", "VARIATION_COLUMNS", "label", "color",
+__all__ = ["PAPER_MAIN", "PAPER_GENERALIZATION", "LEVEL_COLUMNS", "VARIATION_COLUMNS", "shown_path", "label", "color",
            "read_metrics", "loss_curves", "pretrain_curves", "probe_table", "probe_bars", "attention_parameters",
            "module_sizes", "preset_sizes", "main_frame", "generalization_frame", "paper_frame", "beside",
            "success_bars", "restrict_levels", "timing_frame", "per_skill_frame", "stopped_at", "failure_table", "read_episodes",

@@ -53,7 +53,7 @@ import time
 from dataclasses import dataclass, replace
 from importlib import import_module
 from pathlib import Path
-from typing import Callable, Mapping
+from typing import Callable, Mapping, Sequence
 
 import numpy as np
 from tqdm import tqdm
@@ -671,6 +671,18 @@ def load_summary(run) -> dict:
     if not path.is_file():
         raise ValueError(f"{run}: no evaluation results there (run `python -m pivot_r.evaluate --out {run}`)")
     return json.loads(path.read_text())
+
+
+def restrict_levels(summary: Mapping, levels: Sequence[int]) -> dict:
+    """A summary whose success keeps only some levels, its mean recomputed over them (the generalisation table
+    uses levels 2-4 of a run that also has level 1)."""
+    keep = [lv for lv in summary["levels"] if lv in levels]
+    if not keep:
+        raise ValueError(f"the run evaluated levels {summary['levels']}, none of {list(levels)}")
+    success = {f"level_{lv}": summary["success"][f"level_{lv}"] for lv in keep}
+    rates = [v for v in success.values() if v is not None]
+    success["mean"] = round(float(np.mean(rates)), 2) if rates else None
+    return {**summary, "levels": keep, "success": success}
 
 
 def _one_parser(summaries) -> dict:

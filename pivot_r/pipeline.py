@@ -95,11 +95,11 @@ def commands(cfg: RunConfig) -> dict[str, list[list[str]]]:
 def write_tables(cfg: RunConfig, command: str) -> tuple[Path, Path]:
     """main_table.json from the level 1-4 runs under `seen`, generalization.json from levels 2-4 under each
     variation (`seen` is then its levels 2-4 only, as in the paper)."""
-    from .evaluate import generalization_table, load_summary, main_table
+    from .evaluate import generalization_table, load_summary, main_table, restrict_levels
 
     runs = {m: cfg.eval_dir(m, "seen") for m in cfg.models}
     table = main_table(runs, cfg.preset, command)
-    gen_runs = {m: {v: _levels(load_summary(cfg.eval_dir(m, v)), (2, 3, 4)) for v in cfg.variations}
+    gen_runs = {m: {v: restrict_levels(load_summary(cfg.eval_dir(m, v)), (2, 3, 4)) for v in cfg.variations}
                 for m in cfg.models}
     gen = generalization_table(gen_runs, cfg.preset, command)
     paths = RESULTS_DIR / "main_table.json", RESULTS_DIR / "generalization.json"
@@ -108,15 +108,6 @@ def write_tables(cfg: RunConfig, command: str) -> tuple[Path, Path]:
         tmp.write_text(json.dumps(payload, indent=1) + "\n")
         tmp.replace(path)
     return paths
-
-
-def _levels(summary: dict, levels) -> dict:
-    """A summary's success restricted to some levels (the `seen` run also has level 1)."""
-    keep = [lv for lv in summary["levels"] if lv in levels]
-    success = {f"level_{lv}": summary["success"][f"level_{lv}"] for lv in keep}
-    rates = [v for v in success.values() if v is not None]
-    success["mean"] = round(sum(rates) / len(rates), 2) if rates else None
-    return {**summary, "levels": keep, "success": success}
 
 
 def main(argv=None) -> int:

@@ -97,21 +97,22 @@ class PolicyRunner:
                 "text_tokens": text.to(self.device), "text_mask": mask.to(self.device)}
 
     @torch.no_grad()
-    def predict_waypoint(self, instruction: str, primitive_text: str) -> torch.Tensor:
+    def predict_waypoint(self, instruction: str, primitive_text: str, batch: dict | None = None) -> torch.Tensor:
         """F_M' (1, 49, token_dim) from the current history (PIVOT-R's scene module)."""
         if not self.has_scene_module:
             raise ValueError(f"model {self.info.get('model', type(self.model).__name__)} has no separate scene module")
+        batch = batch if batch is not None else self.batch(instruction, primitive_text)
         t0 = time.perf_counter()
-        feature = self.model.predict_waypoint(self.batch(instruction, primitive_text))
+        feature = self.model.predict_waypoint(batch)
         self.timings["scene"].append(1000 * (time.perf_counter() - t0))
         return feature
 
     @torch.no_grad()
     def predict_action(self, instruction: str, primitive_text: str, waypoint_feature=None) -> np.ndarray:
         """The action (7,) from the current history (and, for PIVOT-R, a given or freshly predicted F_M')."""
-        if self.has_scene_module and waypoint_feature is None:
-            waypoint_feature = self.predict_waypoint(instruction, primitive_text)
         batch = self.batch(instruction, primitive_text)
+        if self.has_scene_module and waypoint_feature is None:
+            waypoint_feature = self.predict_waypoint(instruction, primitive_text, batch)
         t0 = time.perf_counter()
         if self.has_scene_module:
             action = self.model.act(batch, waypoint_feature=waypoint_feature)

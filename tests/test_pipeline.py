@@ -1,5 +1,6 @@
 """The documented full run (`python -m pivot_r.pipeline`): which commands it runs, and its table restriction."""
 from pivot_r import pipeline
+from pivot_r.evaluate import restrict_levels
 
 
 def test_dry_run_lists_every_resumable_stage(capsys):
@@ -19,6 +20,6 @@ def test_dry_run_lists_every_resumable_stage(capsys):
 def test_generalisation_uses_levels_2_to_4_of_the_seen_run():
     summary = {"levels": [1, 2, 3, 4], "success": {"level_1": 90.0, "level_2": 60.0, "level_3": 40.0,
                                                    "level_4": 20.0, "mean": 52.5}}
-    cut = pipeline._levels(summary, (2, 3, 4))
+    cut = restrict_levels(summary, (2, 3, 4))
     assert cut["levels"] == [2, 3, 4] and cut["success"] == {"level_2": 60.0, "level_3": 40.0, "level_4": 20.0,
                                                              "mean": 40.0}

@@ -185,14 +185,14 @@ def test_main_frame_beside_the_paper_and_bars(evaluations):
 
 
 def test_generalization_frame_and_restricted_levels(evaluations):
-    from pivot_r.evaluate import generalization_table
+    from pivot_r.evaluate import generalization_table, restrict_levels
 
     expert = evaluations["expert"][1]
-    level2 = vt.restrict_levels(expert, [2])
+    level2 = restrict_levels(expert, [2])
     assert level2["levels"] == [2] and level2["success"] == {"level_2": expert["success"]["level_2"],
                                                              "mean": expert["success"]["level_2"]}
     with pytest.raises(ValueError, match="none of"):
-        vt.restrict_levels(expert, [4])
+        restrict_levels(expert, [4])
     table = generalization_table({"expert": {"seen": level2}}, "smoke", "test")
     frame = vt.generalization_frame(table)
     assert list(frame.columns) == ["Seen", "Mean", "ms/step", "episodes/level"]

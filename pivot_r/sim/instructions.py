@@ -269,15 +269,6 @@ def _xy(o: SceneObject) -> np.ndarray:
     return scene.policy_view(o.position)
 
 
-def _volume(spec: ObjectSpec) -> float:
-    h = spec.half_size
-    if spec.shape == "box":
-        return 8.0 * h[0] * h[1] * h[2]
-    if spec.shape == "cylinder":
-        return float(np.pi * h[0] ** 2 * 2 * h[1])
-    return float(4.0 / 3.0 * np.pi * h[0] ** 3)
-
-
 def _thickness(spec: ObjectSpec) -> float:
     """Smallest extent in any direction: what makes a flat sponge look thin."""
     if spec.shape == "box":
@@ -367,7 +358,7 @@ def _taller(a: ObjectSpec, b: ObjectSpec) -> bool:
 
 
 def _bigger(a: ObjectSpec, b: ObjectSpec) -> bool:
-    return _volume(a) >= VOLUME_RATIO * _volume(b) and a.height >= b.height
+    return a.volume >= VOLUME_RATIO * b.volume and a.height >= b.height
 
 
 def _thinner(a: ObjectSpec, b: ObjectSpec) -> bool:

@@ -56,6 +56,16 @@ class ObjectSpec:
         return r + (0.02 if self.handle else 0.0)
 
     @property
+    def volume(self) -> float:
+        """Cubic metres of the primitive shape (what "bigger" compares)."""
+        h = self.half_size
+        if self.shape == "box":
+            return 8.0 * h[0] * h[1] * h[2]
+        if self.shape == "cylinder":
+            return float(np.pi * h[0] ** 2 * 2 * h[1])
+        return float(4.0 / 3.0 * np.pi * h[0] ** 3)
+
+    @property
     def size(self) -> str:
         """Absolute size word, from height: thresholds chosen so each word covers several objects."""
         h = self.height

@@ -294,18 +294,6 @@ def success_bars(frames: Mapping[str, pd.DataFrame], columns: Sequence[str], tit
     return fig
 
 
-def restrict_levels(summary: Mapping, levels: Sequence[int]) -> dict:
-    """An evaluation summary whose success keeps only some levels, its mean recomputed over them (the
-    generalisation table uses levels 2-4 of a run that also has level 1)."""
-    keep = [lv for lv in summary["levels"] if lv in levels]
-    if not keep:
-        raise ValueError(f"the run evaluated levels {summary['levels']}, none of {list(levels)}")
-    success = {f"level_{lv}": summary["success"][f"level_{lv}"] for lv in keep}
-    rates = [v for v in success.values() if v is not None]
-    success["mean"] = round(float(np.mean(rates)), 2) if rates else None
-    return {**summary, "levels": keep, "success": success}
-
-
 def timing_frame(summaries: Mapping[str, Mapping]) -> pd.DataFrame:
     """Milliseconds per control step, measured apart (mean and p95): the policy's whole `act` call, the
     simulator's step (physics and rendering), the parser's call; and, within the policy, its own stages
@@ -434,5 +422,5 @@ def replay_frames(policy_factory: Callable, record: Mapping, *, image_size: int,
 __all__ = ["PAPER_MAIN", "PAPER_GENERALIZATION", "LEVEL_COLUMNS", "VARIATION_COLUMNS", "shown_path", "label", "color",
            "read_metrics", "loss_curves", "pretrain_curves", "probe_table", "probe_bars", "attention_parameters",
            "module_sizes", "preset_sizes", "main_frame", "generalization_frame", "paper_frame", "beside",
-           "success_bars", "restrict_levels", "timing_frame", "per_skill_frame", "stopped_at", "failure_table", "read_episodes",
+           "success_bars", "timing_frame", "per_skill_frame", "stopped_at", "failure_table", "read_episodes",
            "frame_strip", "replay_frames"]

@@ -212,15 +212,6 @@ class Thing:
     held: bool = False            # off the table (in the gripper)
 
 
-def _volume(spec: catalogue.ObjectSpec) -> float:
-    h = spec.half_size
-    if spec.shape == "box":
-        return 8.0 * h[0] * h[1] * h[2]
-    if spec.shape == "cylinder":
-        return float(np.pi * h[0] ** 2 * 2 * h[1])
-    return float(4.0 / 3.0 * np.pi * h[0] ** 3)
-
-
 # Heights for an object the catalogue does not know, from its size word.
 _SIZE_HEIGHT = {"small": 0.06, "medium": 0.12, "large": 0.18}
 HELD_ABOVE_M = 0.03   # a centre this far above its resting height: the object is off the table (held)
@@ -241,7 +232,7 @@ def thing(obj: dict) -> Thing:
         serves = tuple(INTENTS[i] for i in spec.serves if i in INTENTS)
         appearance = spec.appearance + (f"{spec.color} {spec.shape}",)
         return Thing(name, spec.category, spec.color, spec.shape, pos, scene.policy_view(pos), h, w, thick,
-                     _volume(spec), (name,) + spec.synonyms, appearance,
+                     spec.volume, (name,) + spec.synonyms, appearance,
                      tuple(dict.fromkeys((name,) + spec.synonyms + (f"a {spec.category}",) + functions
                                          + spec.functions + serves)),
                      spec.handle, bool(pos[2] > scene.TABLE_TOP + h / 2 + HELD_ABOVE_M))

@@ -1,9 +1,17 @@
-"""`make demo` (python -m pivot_r.demo): the project's main job, at smoke size under PIVOT_R_SMOKE=1 (what
-`make demo` sets unless told otherwise) and at full size without it.
+"""`make demo` (python -m pivot_r.demo): the project's main job end to end, at a small size.
 
-Builds a small dataset with the expert over every skill and level, prints the expert's success table,
-and writes a self-contained MeshCat HTML replay of one demonstration. Later stages (training,
-evaluation) join here as they are built.
+    1. collect    expert demonstrations over every skill and level (training phrasings)
+    2. train      PIVOT-R and the RT-1 baseline on the frozen SimCLIP tokens of that dataset
+    3. evaluate   both in closed loop on held-out seeds and phrasings (oracle parser), and print the
+                  paper's main table: success per level, mean, the policy's ms per step
+    4. replays    MeshCat HTML replays of one success and one failure per model (open them in a browser)
+
+Smoke size (PIVOT_R_SMOKE=1, what `make demo` sets unless told otherwise): 1 demo per skill and level at 96 px, a
+randomly initialised SimCLIP, the `smoke` preset for 100 steps, 4 episodes per level. Such a policy is not meant
+to succeed: the demo shows the whole job running, the numbers come from `python -m pivot_r.pipeline` (README).
+Full size (PIVOT_R_SMOKE=0): 10 demos per skill and level at 224 px, the pretrained SimCLIP when
+data/checkpoints/simclip.pt exists (random otherwise, and it says so), the `cpu` preset for 1,000 steps,
+8 episodes per level. Everything goes to data/demo[_smoke]/; a second run reuses what the first one finished.
 """
 from __future__ import annotations
 
@@ -11,38 +19,76 @@ import json
 import os
 import time
 
-from . import config
+import torch
+
+from . import config, train
 from .collect import collect, format_summary
+from .encoders import make_image_encoder, simclip
+from .encoders.cache import build_cache
+from .evaluate import evaluate_checkpoint, main_table
 from .sim.skills import LEVELS, SKILLS
+from .viz.training import main_frame
+
+MODELS = ("pivot_r", "rt1")
 
 
 def main() -> int:
     t0 = time.time()
-    data_dir = config.DATA_DIR
-    data_dir.mkdir(parents=True, exist_ok=True)
-    name = "demo_smoke" if config.SMOKE else "demo"
-    out = data_dir / f"{name}.hdf5"
-    print(f"[1/2] collecting expert demonstrations -> {out}  (PIVOT_R_SMOKE={int(config.SMOKE)})")
-    summary = collect(levels=LEVELS, skills=SKILLS, episodes=config.smoke_or(10, 1), seed=0, out=out,
-                      workers=min(2, os.cpu_count() or 1), image_size=224)
-    print(format_summary(summary))
-    if summary["kept"] == 0:
-        print("the expert failed every episode: no replay to write")
-        return 1
-    (data_dir / f"{name}_summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    smoke = config.SMOKE
+    work = config.DATA_DIR / ("demo_smoke" if smoke else "demo")
+    work.mkdir(parents=True, exist_ok=True)
+    workers = min(2, os.cpu_count() or 1)
+    # small models acting on one frame at a time: one torch thread is faster than two (README, Speed)
+    torch.set_num_threads(1)
 
-    print("[2/2] writing a MeshCat replay of the first demo")
-    from .data import load_demo
-    from .sim.env import MiniWaveEnv
-    from .viz.meshcat_viewer import export_replay
+    dataset = work / "demos.hdf5"
+    print(f"[1/4] collecting expert demonstrations -> {dataset}  (PIVOT_R_SMOKE={int(smoke)})", flush=True)
+    if not dataset.exists():
+        summary = collect(levels=LEVELS, skills=SKILLS, episodes=config.smoke_or(10, 1), seed=0, out=dataset,
+                          workers=workers, image_size=config.smoke_or(224, 96), phrasing="train")
+        print(format_summary(summary))
+        if summary["kept"] == 0:
+            print("the expert failed every episode: nothing to train on")
+            return 1
+    else:
+        print("  (already collected: reused)")
 
-    demo = load_demo(out, "demo_0")
-    env = MiniWaveEnv(render_obs=False)
-    table = env.model.geom("table").id  # the viewer reads colours from the model: show this demo's table
-    env.model.geom_matid[table] = env.model.mat(f"table{int(demo['attrs']['table'])}").id
-    html = export_replay(env.model, demo["states"], data_dir / f"{name}_replay.html", fps=10)
-    print(f"replay of '{demo['attrs']['instruction']}' -> {html}  (open it in a browser, press play)")
-    print(f"done in {time.time() - t0:.0f} s")
+    encoder = "simclip" if not smoke and simclip.DEFAULT_CHECKPOINT.exists() else "simclip:random"
+    if not smoke and encoder == "simclip:random":
+        print(f"  {simclip.DEFAULT_CHECKPOINT} does not exist: training on a RANDOMLY INITIALISED SimCLIP "
+              "(`python -m pivot_r.encoders.pretrain` makes the real one)")
+    print(f"[2/4] training {', '.join(MODELS)} on frozen {encoder} tokens", flush=True)
+    cache = build_cache(dataset, make_image_encoder(encoder), work / f"demos.{encoder.replace(':', '_')}.h5",
+                        progress=not smoke)
+    preset, steps = ("smoke", 100) if smoke else ("cpu", 1000)
+    ckpts = {}
+    for name in MODELS:
+        out = work / "runs" / f"{name}-{encoder.replace(':', '_')}"
+        ckpts[name] = out / "last.pt"
+        rc = train.main(["--model", name, "--preset", preset, "--steps", str(steps), "--dataset", str(dataset),
+                         "--cache", str(cache), "--image-encoder", encoder, "--out", str(out), "--threads", "1",
+                         "--resume"])
+        if rc:
+            return rc
+
+    episodes = config.smoke_or(8, 4)
+    print(f"[3/4] closed-loop evaluation: {episodes} episodes per level and model, oracle parser", flush=True)
+    runs = {}
+    for name in MODELS:
+        runs[name] = work / "eval" / f"{name}-{encoder.replace(':', '_')}"
+        evaluate_checkpoint(ckpts[name], runs[name], levels=LEVELS, episodes=episodes, parser="oracle",
+                            workers=workers, replays=True, progress=not smoke)
+    table = main_table(runs, preset, "python -m pivot_r.demo")
+    (work / "main_table.json").write_text(json.dumps(table, indent=1) + "\n")
+    print(f"\nsuccess (%), {preset} preset, {steps} training steps, parser {table['parser']} (privileged: the "
+          "simulator's primitive)")
+    print(main_frame(table).round(2).to_string())
+
+    print("[4/4] replays")
+    for name, run in runs.items():
+        for kind, replay in (json.loads((run / "results.json").read_text()).get("replays") or {}).items():
+            print(f"  {name} {kind}: {replay['path'] if replay else 'none (no such episode)'}")
+    print(f"done in {time.time() - t0:.0f} s; the real numbers: python -m pivot_r.pipeline --preset cpu (README)")
     return 0
 
 

@@ -36,7 +36,7 @@ class RunConfig:
     dataset: Path = DATA_DIR / "miniwave.hdf5"
     episodes_per_task: int = 55       # per skill and level; the expert keeps >= 52 of them (README)
     encoder: str = "simclip"
-    pretrain_minutes: float = 45.0
+    pretrain_minutes: float = 30.0    # the whole run (collect ... tables) must fit 3 hours on 2 cores
     parser: str = "oracle"
     eval_episodes: int = 50           # per level (main table) and per variation and level (generalisation)
     eval_seed: int = 10_000
@@ -82,9 +82,10 @@ def commands(cfg: RunConfig) -> dict[str, list[list[str]]]:
         out["train"].append([*torchrun, "-m", "pivot_r.train", "--model", m, "--preset", cfg.preset, "--dataset",
                              str(cfg.dataset), "--image-encoder", cfg.encoder, "--out", str(cfg.ckpt(m).parent),
                              "--resume"])
-    for m in cfg.models:
-        for variation, levels in [("seen", ["1", "2", "3", "4"])] + [(v, ["2", "3", "4"]) for v in cfg.variations
-                                                                     if v != "seen"]:
+    # every model's main-table run first, then the generalisation runs: a run cut short still has a main table
+    for variation, levels in [("seen", ["1", "2", "3", "4"])] + [(v, ["2", "3", "4"]) for v in cfg.variations
+                                                                 if v != "seen"]:
+        for m in cfg.models:
             out["evaluate"].append([*py, "pivot_r.evaluate", "--ckpt", str(cfg.ckpt(m)), "--levels", *levels,
                                     "--episodes", str(cfg.eval_episodes), "--parser", cfg.parser, "--variation",
                                     variation, "--seed", str(cfg.eval_seed), "--workers", str(cfg.workers),
@@ -92,22 +93,36 @@ def commands(cfg: RunConfig) -> dict[str, list[list[str]]]:
     return out
 
 
-def write_tables(cfg: RunConfig, command: str) -> tuple[Path, Path]:
+def write_tables(cfg: RunConfig, command: str) -> list[Path]:
     """main_table.json from the level 1-4 runs under `seen`, generalization.json from levels 2-4 under each
-    variation (`seen` is then its levels 2-4 only, as in the paper)."""
-    from .evaluate import generalization_table, load_summary, main_table, restrict_levels
+    variation (`seen` is then its levels 2-4 only, as in the paper). A table whose runs are not all finished
+    is not written (and says so); the other one still is."""
+    from .evaluate import RESULTS_NAME, generalization_table, load_summary, main_table, restrict_levels
 
-    runs = {m: cfg.eval_dir(m, "seen") for m in cfg.models}
-    table = main_table(runs, cfg.preset, command)
-    gen_runs = {m: {v: restrict_levels(load_summary(cfg.eval_dir(m, v)), (2, 3, 4)) for v in cfg.variations}
-                for m in cfg.models}
-    gen = generalization_table(gen_runs, cfg.preset, command)
-    paths = RESULTS_DIR / "main_table.json", RESULTS_DIR / "generalization.json"
-    for path, payload in zip(paths, (table, gen)):
-        tmp = path.with_suffix(".tmp")
-        tmp.write_text(json.dumps(payload, indent=1) + "\n")
-        tmp.replace(path)
-    return paths
+    def finished(variations):
+        missing = [cfg.eval_dir(m, v) for m in cfg.models for v in variations
+                   if not (cfg.eval_dir(m, v) / RESULTS_NAME).is_file()]
+        for run in missing:
+            print(f"[pipeline] not finished: {run}", file=sys.stderr)
+        return not missing
+
+    written = []
+    if finished(["seen"]):
+        table = main_table({m: cfg.eval_dir(m, "seen") for m in cfg.models}, cfg.preset, command)
+        written.append(_write_json(RESULTS_DIR / "main_table.json", table))
+    if finished(cfg.variations):
+        gen_runs = {m: {v: restrict_levels(load_summary(cfg.eval_dir(m, v)), (2, 3, 4)) for v in cfg.variations}
+                    for m in cfg.models}
+        written.append(_write_json(RESULTS_DIR / "generalization.json",
+                                   generalization_table(gen_runs, cfg.preset, command)))
+    return written
+
+
+def _write_json(path: Path, payload: dict) -> Path:
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(payload, indent=1) + "\n")
+    tmp.replace(path)
+    return path
 
 
 def main(argv=None) -> int:

@@ -23,3 +23,45 @@ def test_generalisation_uses_levels_2_to_4_of_the_seen_run():
     cut = restrict_levels(summary, (2, 3, 4))
     assert cut["levels"] == [2, 3, 4] and cut["success"] == {"level_2": 60.0, "level_3": 40.0, "level_4": 20.0,
                                                              "mean": 40.0}
+
+
+def test_every_main_table_run_comes_before_the_generalisation_runs(capsys):
+    assert pipeline.main(["--dry-run"]) == 0
+    evaluate = [line for line in capsys.readouterr().out.splitlines() if line.startswith("[pipeline] evaluate:")]
+    seen = [i for i, line in enumerate(evaluate) if "--variation seen" in line]
+    assert seen == list(range(len(pipeline.MODELS)))
+
+
+def _summary(variation, levels, success):
+    rates = {f"level_{lv}": success for lv in levels}
+    return {"variation": variation, "levels": list(levels), "parser": {"name": "oracle", "privileged": True},
+            "success": {**rates, "mean": success}, "ms_per_step": {"policy": {"mean": 2.0}},
+            "episodes_per_level": 50}
+
+
+def test_tables_are_written_from_finished_runs_only(tmp_path, monkeypatch, capsys):
+    import json
+    from pivot_r.evaluate import RESULTS_NAME
+
+    monkeypatch.setattr(pipeline, "RESULTS_DIR", tmp_path)
+    cfg = pipeline.RunConfig(models=("pivot_r", "rt1"))
+
+    def finish(model, variation, levels, success):
+        run = cfg.eval_dir(model, variation)
+        run.mkdir(parents=True)
+        (run / RESULTS_NAME).write_text(json.dumps(_summary(variation, levels, success)))
+
+    finish("pivot_r", "seen", (1, 2, 3, 4), 80.0)
+    assert pipeline.write_tables(cfg, "cmd") == []           # rt1 has not run: no table at all
+    assert "rt1-oracle/seen" in capsys.readouterr().err
+    finish("rt1", "seen", (1, 2, 3, 4), 40.0)
+    assert pipeline.write_tables(cfg, "cmd") == [tmp_path / "main_table.json"]
+    table = json.loads((tmp_path / "main_table.json").read_text())
+    assert table["models"]["pivot_r"]["level_1"] == 80.0 and table["models"]["rt1"]["mean"] == 40.0
+    assert not (tmp_path / "generalization.json").exists()
+    for model in cfg.models:
+        for variation in cfg.variations[1:]:
+            finish(model, variation, (2, 3, 4), 30.0)
+    assert pipeline.write_tables(cfg, "cmd")[-1] == tmp_path / "generalization.json"
+    gen = json.loads((tmp_path / "generalization.json").read_text())
+    assert gen["models"]["rt1"]["unseen_table"] == 30.0 and gen["models"]["pivot_r"]["seen"] == 80.0

@@ -1,0 +1,20 @@
+"""`make demo` at smoke size: collect, train two models, evaluate them in closed loop, print the table, replays."""
+import json
+
+from pivot_r import config, demo
+
+
+def test_demo_runs_the_whole_job_at_smoke_size(tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr(config, "DATA_DIR", tmp_path)
+    monkeypatch.setattr(config, "SMOKE", True)
+    assert demo.main() == 0
+    out = capsys.readouterr().out
+    table = json.loads((tmp_path / "demo_smoke" / "main_table.json").read_text())
+    assert table["parser"] == "oracle" and table["parser_privileged"] is True
+    assert set(table["models"]) == set(demo.MODELS)
+    for row in table["models"].values():
+        assert row["episodes_per_level"] == 4 and all(0 <= row[f"level_{lv}"] <= 100 for lv in (1, 2, 3, 4))
+        assert row["ms_per_step"] > 0
+    assert "Level 1" in out and "PIVOT-R" in out
+    replays = list((tmp_path / "demo_smoke" / "eval").glob("*/replay_*.html"))
+    assert len(replays) >= len(demo.MODELS)   # one success or failure each, at least

@@ -613,14 +613,17 @@ def evaluate(policy_factory: Callable, out, config: EvalConfig | None = None, *,
         lock = OutputLock(log).acquire()
     except CollectError:
         raise EvaluationError(f"another evaluation is writing {out} (lock {log}.lock)") from None
+    # a runner in this process (one worker, replays) sets torch's threads: the caller gets its own back
+    threads_before = sys.modules["torch"].get_num_threads() if "torch" in sys.modules else None
     try:
         done = open_log(log, header)
         todo = [j for j in jobs if j.key not in done]
         workers = worker_count(cfg.workers, len(todo)) if todo else 0
-        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
         settings = {"image_size": cfg.image_size, "control_hz": cfg.control_hz, "parser": cfg.parser,
                     "variation": cfg.variation, "policy_factory": policy_factory, "log": str(log),
-                    "torch_threads": max(1, cores // max(workers, 1)) if workers > 1 else None}
+                    # one thread per episode runner, however many workers: the policies are small (a second
+                    # thread saves little), and two threads on a core another job holds made a step 60x slower
+                    "torch_threads": 1}
         if todo:
             results = _play(todo, settings, workers)
             try:
@@ -653,11 +656,13 @@ def evaluate(policy_factory: Callable, out, config: EvalConfig | None = None, *,
             "command": command, "log": str(log),
         })
         if cfg.replays:
-            # in this process, with its own thread settings
-            summary["replays"] = write_replays(logged, jobs, {**settings, "torch_threads": None}, out)
+            # in this process, with the workers' thread count: the re-run then matches the logged episode
+            summary["replays"] = write_replays(logged, jobs, settings, out)
         _write_json(out / RESULTS_NAME, summary)
     finally:
         lock.release()
+        if threads_before is not None:
+            sys.modules["torch"].set_num_threads(threads_before)
     return summary
 
 

@@ -40,7 +40,8 @@ class RunConfig:
     parser: str = "oracle"
     eval_episodes: int = 50           # per level (main table) and per variation and level (generalisation)
     eval_seed: int = 10_000
-    workers: int = 2
+    workers: int = 2                  # evaluation processes, and torch threads of the training process
+    train_procs: int = 1              # > 1: train under torchrun with that many processes (see README, Speed)
     models: tuple[str, ...] = MODELS
     variations: tuple[str, ...] = VARIATIONS
     python: list[str] = field(default_factory=lambda: [sys.executable])
@@ -77,11 +78,16 @@ def commands(cfg: RunConfig) -> dict[str, list[list[str]]]:
         # (re)probe until the result holds the encoder this run trains on, not an earlier checkpoint
         out["probe"].append([*py, "pivot_r.encoders.probe", "--encoders", cfg.encoder, f"{cfg.encoder}:random",
                              "--default", cfg.encoder, "--threads", "1", "--force"])
-    torchrun = [*cfg.python, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", str(cfg.workers)]
+    # one process with a thread per core trained the cpu preset 1.5x faster here than torchrun's two one-thread
+    # processes (their gradient all-reduce and half batches cost more than the second thread does)
+    if cfg.train_procs > 1:
+        trainer = [*cfg.python, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node",
+                   str(cfg.train_procs), "-m", "pivot_r.train", "--threads", "1"]
+    else:
+        trainer = [*py, "pivot_r.train", "--threads", str(cfg.workers)]
     for m in cfg.models:
-        out["train"].append([*torchrun, "-m", "pivot_r.train", "--model", m, "--preset", cfg.preset, "--dataset",
-                             str(cfg.dataset), "--image-encoder", cfg.encoder, "--out", str(cfg.ckpt(m).parent),
-                             "--resume"])
+        out["train"].append([*trainer, "--model", m, "--preset", cfg.preset, "--dataset", str(cfg.dataset),
+                             "--image-encoder", cfg.encoder, "--out", str(cfg.ckpt(m).parent), "--resume"])
     # every model's main-table run first, then the generalisation runs: a run cut short still has a main table
     for variation, levels in [("seen", ["1", "2", "3", "4"])] + [(v, ["2", "3", "4"]) for v in cfg.variations
                                                                  if v != "seen"]:
@@ -135,14 +141,16 @@ def main(argv=None) -> int:
     p.add_argument("--pretrain-minutes", type=float, default=d.pretrain_minutes)
     p.add_argument("--eval-episodes", type=int, default=d.eval_episodes)
     p.add_argument("--models", nargs="+", default=list(d.models), choices=MODELS)
+    p.add_argument("--train-procs", type=int, default=d.train_procs,
+                   help="training processes; > 1 runs torchrun (default 1 process with a thread per core)")
     p.add_argument("--stages", nargs="+", default=list(STAGES), choices=STAGES)
     p.add_argument("--dry-run", action="store_true", help="print the commands, run nothing")
     args = p.parse_args(argv)
-    if args.eval_episodes < 1 or args.pretrain_minutes <= 0:
-        p.error("--eval-episodes must be >= 1 and --pretrain-minutes > 0")
+    if args.eval_episodes < 1 or args.pretrain_minutes <= 0 or args.train_procs < 1:
+        p.error("--eval-episodes and --train-procs must be >= 1 and --pretrain-minutes > 0")
     cfg = RunConfig(preset=args.preset, dataset=args.dataset, parser=args.parser,
                     pretrain_minutes=args.pretrain_minutes, eval_episodes=args.eval_episodes,
-                    models=tuple(args.models))
+                    models=tuple(args.models), train_procs=args.train_procs)
     command = "python -m pivot_r.pipeline " + " ".join(sys.argv[1:] if argv is None else argv)
     plan = commands(cfg)
     for stage in STAGES:

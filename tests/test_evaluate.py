@@ -265,3 +265,20 @@ def test_grounded_parser_runs_in_the_loop(tmp_path):
                  progress=False)
     assert s["parser"]["name"] == "grounded" and not s["parser"]["privileged"]
     assert s["ms_per_step"]["parser"]["n"] == s["steps"] and s["parser_errors"] == 0
+
+
+def test_episode_runners_use_one_torch_thread_and_the_caller_keeps_its_own(tmp_path, monkeypatch):
+    import torch
+
+    seen = []
+    real = torch.set_num_threads
+    monkeypatch.setattr(torch, "set_num_threads", lambda n: (seen.append(n), real(n)))
+    before = torch.get_num_threads()
+    real(2)
+    try:
+        evaluate(ExpertPolicy, tmp_path / "threads", workers=1, replays=True, levels=(1,), skills=("place",),
+                 episodes=1, image_size=64)
+        assert seen[0] == 1                       # the in-process runner: one thread, as each worker has
+        assert torch.get_num_threads() == 2       # given back to the caller afterwards
+    finally:
+        real(before)

@@ -8,7 +8,8 @@ def test_dry_run_lists_every_resumable_stage(capsys):
     lines = capsys.readouterr().out.splitlines()
     train = [line for line in lines if line.startswith("[pipeline] train:")]
     evaluate = [line for line in lines if line.startswith("[pipeline] evaluate:")]
-    assert len(train) == 2 and all("--resume" in line and "torch.distributed.run" in line for line in train)
+    assert len(train) == 2 and all("--resume" in line and "--threads 2" in line for line in train)
+    assert not any("torch.distributed.run" in line for line in train)
     assert len(evaluate) == 2 * len(pipeline.VARIATIONS)
     assert all("--parser oracle" in line and "--episodes 50" in line for line in evaluate)
     seen = [line for line in evaluate if "--variation seen" in line]
@@ -23,6 +24,13 @@ def test_generalisation_uses_levels_2_to_4_of_the_seen_run():
     cut = restrict_levels(summary, (2, 3, 4))
     assert cut["levels"] == [2, 3, 4] and cut["success"] == {"level_2": 60.0, "level_3": 40.0, "level_4": 20.0,
                                                              "mean": 40.0}
+
+
+def test_torchrun_when_asked_for_more_training_processes(capsys):
+    assert pipeline.main(["--dry-run", "--models", "bcz", "--train-procs", "2"]) == 0
+    train = [line for line in capsys.readouterr().out.splitlines() if line.startswith("[pipeline] train:")]
+    assert len(train) == 1 and "torch.distributed.run --standalone --nproc_per_node 2" in train[0]
+    assert "--threads 1" in train[0]
 
 
 def test_every_main_table_run_comes_before_the_generalisation_runs(capsys):

@@ -6,8 +6,9 @@
   ViT-B/32 for paper; weights do not change the cost, so random-init copies are timed when none is trained)
 - training samples/s per model: forward + backward + AdamW on random tokens of the preset's shapes, with the
   trainer's autocast (bf16 on CPUs with AMX); no data loading: `python -m pivot_r.train` reports its own
-  end-to-end rate in metrics.csv. One process: on two cores, torchrun with 2 one-thread processes trains
-  about twice as fast as one process, and far faster than one 2-thread process on a busy machine
+  end-to-end rate in metrics.csv. One process. On this idle 2-core machine one 2-thread training process ran
+  1.5x as many steps/s as torchrun's two 1-thread processes (the pipeline's default); while another job held a
+  core, 2 threads were the slower choice by far (README, The world model)
 - inference latency per module at batch 1 (one control step): encoder, scene module, action module and the
   full step (encoder + scene + action); for the baselines the action column is the whole model
 Each figure is the median of repeated timings within a time box of `--seconds` per measurement.

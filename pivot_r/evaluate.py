@@ -48,7 +48,6 @@ import pickle
 import shlex
 import signal
 import sys
-import tempfile
 import time
 from dataclasses import dataclass, replace
 from importlib import import_module
@@ -58,6 +57,7 @@ from typing import Callable, Mapping, Sequence
 import numpy as np
 from tqdm import tqdm
 
+from .atomic import write_json
 from .collect import CollectError, OutputLock, check_arguments, episode_seed, make_jobs, worker_count
 from .config import smoke_or
 from .sim.skills import LEVELS, SKILLS
@@ -556,19 +556,6 @@ def write_replays(records: dict[str, dict], jobs: list[EpisodeJob], settings: di
 _INTERRUPTED = False
 
 
-def _write_json(path: Path, payload: dict) -> Path:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(json.dumps(payload, indent=2) + "\n")
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
-
-
 def _parser_privileged(name: str) -> bool:
     """From the parser's class, without building it (a language-model parser is slow to load)."""
     from .vlm import PARSERS
@@ -658,7 +645,7 @@ def evaluate(policy_factory: Callable, out, config: EvalConfig | None = None, *,
         if cfg.replays:
             # in this process, with the workers' thread count: the re-run then matches the logged episode
             summary["replays"] = write_replays(logged, jobs, settings, out)
-        _write_json(out / RESULTS_NAME, summary)
+        write_json(out / RESULTS_NAME, summary, indent=2)
     finally:
         lock.release()
         if threads_before is not None:

@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 from tqdm.auto import tqdm
 
+from .atomic import write_json
 from .collect import episode_seed
 from .config import RESULTS_DIR, smoke_or
 from .sim import skills as skill_registry
@@ -172,9 +173,7 @@ def main(argv=None) -> int:
     entry["command"] = "python -m pivot_r.parse " + " ".join(sys.argv[1:] if argv is None else argv)
     old.setdefault("parsers", {})[args.parser] = entry
     out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_suffix(".tmp")
-    tmp.write_text(json.dumps(old, indent=1) + "\n")
-    tmp.replace(out)
+    write_json(out, old)
     for level, r in entry["levels"].items():
         print(f"{args.parser} level {level}: skill {r['skill_acc']:5.1f} %  target {r['target_acc']:5.1f} %  "
               f"(n={r['n']})  primitive {r['primitive_acc']:5.1f} % of {r['primitive_steps']} steps")

@@ -23,6 +23,7 @@ import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from .atomic import write_json
 from .config import DATA_DIR, RESULTS_DIR
 
 MODELS = ("pivot_r", "rt1", "bcz", "gr1")
@@ -115,20 +116,13 @@ def write_tables(cfg: RunConfig, command: str) -> list[Path]:
     written = []
     if finished(["seen"]):
         table = main_table({m: cfg.eval_dir(m, "seen") for m in cfg.models}, cfg.preset, command)
-        written.append(_write_json(RESULTS_DIR / "main_table.json", table))
+        written.append(write_json(RESULTS_DIR / "main_table.json", table))
     if finished(cfg.variations):
         gen_runs = {m: {v: restrict_levels(load_summary(cfg.eval_dir(m, v)), (2, 3, 4)) for v in cfg.variations}
                     for m in cfg.models}
-        written.append(_write_json(RESULTS_DIR / "generalization.json",
+        written.append(write_json(RESULTS_DIR / "generalization.json",
                                    generalization_table(gen_runs, cfg.preset, command)))
     return written
-
-
-def _write_json(path: Path, payload: dict) -> Path:
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text(json.dumps(payload, indent=1) + "\n")
-    tmp.replace(path)
-    return path
 
 
 def main(argv=None) -> int:

@@ -38,3 +38,20 @@ def small_dataset(tmp_path_factory):
                       valid_fraction=0.0, progress=False)
     assert summary["kept"] >= 3, summary
     return out
+
+
+@pytest.fixture(scope="session")
+def pick_cache(tmp_path_factory):
+    """3 level-1 pick demos at 64 px (one of them valid) and their feature cache under SimCLIP's random init: what
+    the training tests and the training plots train on."""
+    from pivot_r.collect import collect
+    from pivot_r.encoders import make_image_encoder
+    from pivot_r.encoders.cache import build_cache
+
+    root = tmp_path_factory.mktemp("pick_cache")
+    path = root / "x.hdf5"
+    summary = collect(levels=[1], skills=["pick"], episodes=3, seed=0, out=path, workers=1, image_size=64,
+                      valid_fraction=0.34, progress=False)
+    assert summary["kept"] == 3, summary
+    cache = build_cache(path, make_image_encoder("simclip:random"), root / "x.cache.h5", progress=False)
+    return {"dataset": path, "cache": cache, "root": root}

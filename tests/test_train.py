@@ -26,18 +26,8 @@ CHECKPOINT_KEYS = {"model", "preset", "model_state", "tokenizer", "image_encoder
 
 
 @pytest.fixture(scope="module")
-def data(tmp_path_factory):
-    from pivot_r.collect import collect
-    from pivot_r.encoders import make_image_encoder
-    from pivot_r.encoders.cache import build_cache
-
-    root = tmp_path_factory.mktemp("train")
-    path = root / "x.hdf5"
-    summary = collect(levels=[1], skills=["pick"], episodes=3, seed=0, out=path, workers=1, image_size=64,
-                      valid_fraction=0.34, progress=False)
-    assert summary["kept"] == 3, summary
-    cache = build_cache(path, make_image_encoder(ENCODER), root / "x.cache.h5", progress=False)
-    return {"dataset": path, "cache": cache, "root": root}
+def data(pick_cache):
+    return pick_cache
 
 
 def args_for(data, out: Path, *extra: str, model: str = "pivot_r", steps: int = 4) -> list[str]:

@@ -33,19 +33,12 @@ def one_thread():
 
 
 @pytest.fixture(scope="module")
-def runs(tmp_path_factory):
+def runs(pick_cache, tmp_path_factory):
     """metrics of PIVOT-R (both losses) and RT-1 (action loss only), trained a few smoke steps."""
     from pivot_r import train as tr
-    from pivot_r.collect import collect
-    from pivot_r.encoders import make_image_encoder
-    from pivot_r.encoders.cache import build_cache
 
     root = tmp_path_factory.mktemp("viz_train")
-    data = root / "x.hdf5"
-    summary = collect(levels=[1], skills=["pick"], episodes=3, seed=0, out=data, workers=1, image_size=64,
-                      valid_fraction=0.34, progress=False)
-    assert summary["kept"] == 3, summary
-    cache = build_cache(data, make_image_encoder(ENCODER), root / "x.cache.h5", progress=False)
+    data, cache = pick_cache["dataset"], pick_cache["cache"]
     out = {}
     for model, steps in (("pivot_r", 6), ("rt1", 4)):
         out[model] = root / model

@@ -89,6 +89,41 @@ def test_tokenizer_refuses_bad_use_and_survives_weights_only_checkpoints():
         ActionTokenizer(256, "uniform").load_state_dict(tok.state_dict())
 
 
+@pytest.mark.parametrize("kind", ["uniform", "quantile"])
+def test_soft_targets_are_distributions_centred_on_the_action_and_as_wide_as_sigma(kind):
+    tok = ActionTokenizer(256, kind).fit(torch.rand(5000, 7) * 2 - 1)
+    a = torch.tensor([[0.3, -0.5, 0.0, 0.9, -0.9, 0.1, 1.0]])
+    for sigma in (0.01, 0.05):
+        p = tok.soft_targets(a, sigma)[0]                                    # (7, 256)
+        assert p.shape == (7, 256) and torch.allclose(p.sum(-1), torch.ones(7)) and bool((p >= 0).all())
+        # the most likely bin is the action's own bin, and the spread is sigma (inside the range)
+        assert torch.equal(p.argmax(-1), tok.encode(a)[0])
+        centres = 0.5 * (tok.edges[:, 1:] + tok.edges[:, :-1])
+        mean = (p * centres).sum(-1)
+        sd = ((p * (centres - mean[:, None]) ** 2).sum(-1)).sqrt()
+        assert torch.allclose(mean[:6], a[0, :6], atol=0.01)
+        assert torch.allclose(sd[:6], torch.full((6,), sigma), rtol=0.25, atol=0.005)
+    # a tiny sigma is the one-hot target of the hard loss
+    assert torch.equal(tok.soft_targets(a, 1e-5)[0].argmax(-1), tok.encode(a)[0])
+    assert float(tok.soft_targets(a, 1e-5)[0].max(-1).values.min()) > 0.99
+
+
+def test_label_sigma_changes_the_action_loss_and_tiny_sigma_recovers_hard_cross_entropy():
+    torch.manual_seed(0)
+    hard = make_model("rt1", SMALL, TOKEN_DIM, TEXT_DIM)
+    action = make_batch(hard.cfg)["action"]
+    # a confident prediction of the right bin: near-zero loss for one-hot targets, not for wide soft ones
+    logits = 12.0 * torch.nn.functional.one_hot(hard.tokenizer.encode(action), 256).float()
+    tiny = make_model("rt1", SMALL.override(label_sigma=1e-5), TOKEN_DIM, TEXT_DIM)
+    wide = make_model("rt1", SMALL.override(label_sigma=0.05), TOKEN_DIM, TEXT_DIM)
+    l_hard = hard.action_loss(logits, action)
+    assert float(l_hard) < 0.01
+    assert torch.allclose(tiny.action_loss(logits, action), l_hard, atol=1e-4)
+    assert float(wide.action_loss(logits, action)) > 1.0
+    with pytest.raises(ValueError, match="label_sigma"):
+        SMALL.override(label_sigma=-0.1)
+
+
 # ------------------------------------------------------------------------------------------ models
 @pytest.mark.parametrize("name", list(MODELS))
 def test_every_model_gives_losses_actions_and_gradients(name):

@@ -103,7 +103,11 @@ class Policy(nn.Module):
         raise NotImplementedError
 
     def action_loss(self, logits: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        """Cross-entropy over the bins of every action dimension (RT-1)."""
+        """Cross-entropy over the bins of every action dimension (RT-1); with `label_sigma` > 0 against Gaussian
+        soft targets (HL-Gauss) instead of the one bin the action falls in."""
+        if self.cfg.label_sigma > 0:
+            target = self.tokenizer.soft_targets(action.float(), self.cfg.label_sigma)
+            return -(target * F.log_softmax(logits.float(), -1)).sum(-1).mean()
         target = self.tokenizer.encode(action.float())
         return F.cross_entropy(logits.reshape(-1, self.cfg.bins), target.reshape(-1))
 

@@ -47,6 +47,7 @@ class ModelConfig:
     # ---- actions
     bins: int = 256                 # per action dimension (RT-1)
     bin_kind: str = "uniform"       # "uniform" width (RT-1) or "quantile" (equal mass per bin)
+    label_sigma: float = 0.0        # > 0: Gaussian soft bin targets of this width in action units (HL-Gauss)
     # ---- optimisation (AdamW, linear warm-up then inverse-sqrt decay)
     lr: float = 3e-5
     weight_decay: float = 0.01
@@ -75,7 +76,8 @@ class ModelConfig:
         if self.bins < 2:
             raise ValueError(f"ModelConfig.bins must be at least 2, not {self.bins}")
         for name, low, high in (("dropout", 0.0, 0.9), ("ffn_mult", 1e-3, 64.0), ("lr", 1e-9, 1.0),
-                                ("weight_decay", 0.0, 10.0), ("grad_clip", 1e-6, 1e6), ("scene_weight", 0.0, 1e3)):
+                                ("weight_decay", 0.0, 10.0), ("grad_clip", 1e-6, 1e6), ("scene_weight", 0.0, 1e3),
+                                ("label_sigma", 0.0, 1.0)):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not low <= v <= high:
                 raise ValueError(f"ModelConfig.{name} must be a number in [{low}, {high}], not {v!r}")
@@ -108,9 +110,12 @@ PAPER = ModelConfig()
 # Sized on this project's 2-core CPU (README: the measurement): 4 models x 5000 steps x 64 samples train in
 # about an hour on ~65 k frames, about 5 epochs each. No dropout: at 5 epochs these models underfit rather
 # than overfit, and dropout costs a tenth of a CPU training step.
+# Soft bin targets (label_sigma 0.02 = 2.6 uniform bins): trained 1000 steps on 800 level-1 pick demos, PIVOT-R
+# picked in 15 of 48 fresh scenes against 4 of 48 with one-hot targets and 6 of 48 with sigma 0.05 (README).
 CPU = ModelConfig(
     scene_layers=4, action_layers=2, d_model=128, heads=4, ffn_mult=2.0, dropout=0.0, history=3,
     token_dim=340, text_dim=384,    # SimCLIP tokens (256 ViT + 6 keypoint channels x 14 keypoints) and MiniLM tokens
+    label_sigma=0.02,
     lr=5e-4, weight_decay=0.01, warmup_steps=300, batch_size=64, steps=5000,
     log_every=10, eval_every=500, val_batches=20, checkpoint_every=250,
 )

@@ -69,6 +69,16 @@ class ActionTokenizer:
         index = torch.searchsorted(inner, flat, right=True).clamp_(0, self.bins - 1)
         return index.T.reshape(a.shape)
 
+    def soft_targets(self, actions: torch.Tensor, sigma: float) -> torch.Tensor:
+        """(..., dim) actions -> (..., dim, bins) probabilities, a Gaussian of width `sigma` (action units) over
+        the bins' decoded values, centred on the decoded value of the action's own bin (HL-Gauss, Farebrother et
+        al. 2024). One-hot targets treat the bin next to the right one as as wrong as the farthest; these say that
+        bins are ordered. Centring on the own bin's value keeps that bin the most likely one, also for a value on
+        an edge (0 of an unused axis is one), so argmax decoding returns it exactly, as with one-hot targets."""
+        own = self.decode(self.encode(torch.as_tensor(actions).float()))    # (..., dim)
+        centres = self.centres.to(own.device)                               # (dim, bins)
+        return torch.softmax(-0.5 * ((centres - own[..., None]) / sigma) ** 2, dim=-1)
+
     def decode(self, index: torch.Tensor) -> torch.Tensor:
         """(..., dim) bin indices -> (..., dim) float32 actions (each bin's decoded value)."""
         i = torch.as_tensor(index, dtype=torch.int64)

@@ -9,7 +9,8 @@ What one run does
 * Episodes: each level gets --episodes of them, the skills spread evenly over them (episode k of a level
   is skill k mod len(skills)). Every episode's seed comes from `pivot_r.collect.episode_seed(--seed, level,
   skill, j)`, j counting that skill's episodes in the level, so a seed depends only on what the episode is.
-  Instructions use the held-out "test" phrasings. A run refuses (ValueError, before anything starts) any
+  Instructions use the held-out "test" phrasings (`--phrasing train` plays the training templates instead, to
+  tell a policy's motor skill from its language generalisation; such a run cannot go into a table). A run refuses (ValueError, before anything starts) any
   episode whose seed the policy's training dataset holds: the seeds of its demos, and every seed its
   collection attempted.
 * Each step (the sync executor of DESIGN §11): the parser reads `Observation.from_env(obs, info, history)`
@@ -66,7 +67,7 @@ from .workpool import OrderedPool, PoolError
 LOG_NAME = "episodes.jsonl"
 RESULTS_NAME = "results.json"
 LOG_FORMAT = 1
-PHRASING = "test"      # evaluation instructions: the held-out templates, never the training ones
+PHRASING = "test"      # evaluation instructions: the held-out templates, not the training ones (tables need it)
 DEFAULT_SEED = 10_000  # the evaluation seed base; collection defaults to 0 (and overlaps are refused anyway)
 VARIATION_NAMES = ("seen", "unseen_table", "changing_light", "more_distractors")
 TIMING_KEYS = ("policy", "sim", "parser")
@@ -92,6 +93,7 @@ class EvalConfig:
     workers: int = 1
     control_hz: float = 10.0          # the checkpoint's rate (the CLI reads it from the checkpoint)
     image_size: int = 224             # the training dataset's (the CLI reads it from the dataset)
+    phrasing: str = PHRASING          # "train": the training templates, a diagnostic (tables refuse it)
     replays: bool = False
 
     def __post_init__(self):
@@ -106,7 +108,7 @@ class EvalConfig:
                              "or measure it with python -m pivot_r.parse --parser hf-vlm --model-dir DIR")
         levels, skills = check_arguments(list(self.levels), list(self.skills), int(self.episodes), self.variation,
                                          workers=self.workers, image_size=self.image_size,
-                                         control_hz=self.control_hz, phrasing=PHRASING, seed=self.seed)
+                                         control_hz=self.control_hz, phrasing=self.phrasing, seed=self.seed)
         if not levels or not skills:
             raise ValueError("give at least one level and one skill")
         for name, values in (("level", levels), ("skill", skills)):
@@ -120,7 +122,7 @@ class EvalConfig:
     def identity(self, policy_id: str) -> dict:
         """The log header: what makes two runs' episode results interchangeable."""
         return {"format": LOG_FORMAT, "policy": policy_id, "parser": self.parser, "variation": self.variation,
-                "seed": int(self.seed), "phrasing": PHRASING, "control_hz": self.control_hz,
+                "seed": int(self.seed), "phrasing": self.phrasing, "control_hz": self.control_hz,
                 "image_size": int(self.image_size), "executor": "sync"}
 
 
@@ -355,7 +357,7 @@ class EpisodeRunner:
 
         self.settings = settings
         self.env = MiniWaveEnv(image_size=settings["image_size"], control_hz=settings["control_hz"],
-                               phrasing=PHRASING)
+                               phrasing=settings["phrasing"])
         self.parser = make_parser(settings["parser"])
         self.policy = settings["policy_factory"]()
         self.privileged = bool(getattr(self.policy, "privileged", False))
@@ -370,7 +372,8 @@ class EpisodeRunner:
 
         env, parser, policy = self.env, self.parser, self.policy
         start = time.perf_counter()
-        obs, info = env.reset(seed=job.seed, options={"level": job.level, "skill": job.skill, "phrasing": PHRASING,
+        obs, info = env.reset(seed=job.seed, options={"level": job.level, "skill": job.skill,
+                                                      "phrasing": self.settings["phrasing"],
                                                       "variation": self.settings["variation"]})
         parser.reset()
         policy.reset()  # after the env's reset: a privileged policy reads the new task
@@ -607,7 +610,8 @@ def evaluate(policy_factory: Callable, out, config: EvalConfig | None = None, *,
         todo = [j for j in jobs if j.key not in done]
         workers = worker_count(cfg.workers, len(todo)) if todo else 0
         settings = {"image_size": cfg.image_size, "control_hz": cfg.control_hz, "parser": cfg.parser,
-                    "variation": cfg.variation, "policy_factory": policy_factory, "log": str(log),
+                    "variation": cfg.variation, "phrasing": cfg.phrasing, "policy_factory": policy_factory,
+                    "log": str(log),
                     # one thread per episode runner, however many workers: the policies are small (a second
                     # thread saves little), and two threads on a core another job holds made a step 60x slower
                     "torch_threads": 1}
@@ -634,7 +638,7 @@ def evaluate(policy_factory: Callable, out, config: EvalConfig | None = None, *,
             "parser": {"name": cfg.parser, "privileged": parser_privileged,
                        "note": ("reads the simulator's own current primitive (info['primitive']): an upper bound"
                                 if parser_privileged else "")},
-            "variation": cfg.variation, "phrasing": PHRASING, "executor": "sync", "seed": cfg.seed,
+            "variation": cfg.variation, "phrasing": cfg.phrasing, "executor": "sync", "seed": cfg.seed,
             "levels": list(cfg.levels), "skills": list(cfg.skills), "episodes_per_level": cfg.episodes,
             "control_hz": cfg.control_hz, "image_size": cfg.image_size, "workers": cfg.workers,
             "resumed_episodes": len(jobs) - len(todo), "seconds": round(time.time() - t0, 1),
@@ -678,6 +682,9 @@ def restrict_levels(summary: Mapping, levels: Sequence[int]) -> dict:
 
 
 def _one_parser(summaries) -> dict:
+    trained = [s.get("command") or "a run" for s in summaries if s.get("phrasing", PHRASING) != PHRASING]
+    if trained:
+        raise ValueError(f"a table is of held-out phrasings; {trained[0]} used the training ones")
     parsers = {(s["parser"]["name"], s["parser"]["privileged"]) for s in summaries}
     if len(parsers) != 1:
         raise ValueError(f"one table, one parser: these runs used {sorted(p for p, _ in parsers)}")
@@ -756,6 +763,9 @@ def _arg_parser() -> argparse.ArgumentParser:
     p.add_argument("--episodes", type=int, default=smoke_or(50, 2), help="episodes per level")
     p.add_argument("--parser", default="oracle", help=f"one of: {', '.join(PARSERS)} (oracle is privileged)")
     p.add_argument("--variation", default="seen", help=f"one of: {', '.join(VARIATIONS)}")
+    p.add_argument("--phrasing", default=PHRASING, choices=["test", "train"],
+                   help="instruction templates: the held-out test ones (default) or the training ones, to tell motor "
+                        "skill from language generalisation (not for tables)")
     p.add_argument("--seed", type=int, default=DEFAULT_SEED, help="evaluation seed base (disjoint from training)")
     p.add_argument("--workers", type=int, default=1, help="worker processes (capped at the episodes and the cores)")
     p.add_argument("--out", required=True, help="folder for episodes.jsonl, results.json and replays")
@@ -806,7 +816,7 @@ def main(argv=None) -> int:
         config = EvalConfig(levels=tuple(args.levels), skills=tuple(skills), episodes=args.episodes,
                             parser=args.parser, variation=args.variation, seed=args.seed, workers=args.workers,
                             control_hz=kwargs.pop("control_hz"), image_size=kwargs.pop("image_size"),
-                            replays=args.replays)
+                            phrasing=args.phrasing, replays=args.replays)
         if data is not None:  # checked here too, so a clash is a usage error (exit 2) before anything starts
             refuse_training_seeds(make_episode_jobs(config.levels, config.skills, config.episodes, config.seed),
                                   data, config.seed)

@@ -260,6 +260,27 @@ def test_bad_arguments_are_refused(kwargs, message):
         EvalConfig(**kwargs)
 
 
+def test_training_phrasings_are_a_diagnostic_that_no_table_takes(expert_run, tmp_path):
+    from pivot_r.sim import instructions as I
+
+    s = evaluate(ExpertPolicy, tmp_path / "train", phrasing="train", levels=(1,), episodes=8, image_size=64,
+                 progress=False)
+    assert s["phrasing"] == "train"
+    def opens_with(split, record):  # level 1 templates are "verb {slot} ...": the words before the first slot
+        return any(record["instruction"].startswith(t.split("{")[0]) for t in I.TEMPLATES[1][split][record["skill"]])
+
+    trained = episodes(tmp_path / "train")
+    held_out = [r for r in episodes(expert_run[0]) if r["level"] == 1]
+    assert all(opens_with("train", r) and not opens_with("test", r) for r in trained), trained
+    assert all(opens_with("test", r) and not opens_with("train", r) for r in held_out), held_out
+    with pytest.raises(ValueError, match="used the training ones"):
+        main_table({"expert": expert_run[1], "trained": s}, preset="smoke", command="x")
+    with pytest.raises(EvaluationError, match="phrasing"):  # a log of held-out phrasings is not resumed
+        evaluate(ExpertPolicy, expert_run[0], phrasing="train", **SMALL)
+    with pytest.raises(ValueError, match="phrasing"):
+        EvalConfig(phrasing="casual")
+
+
 def test_grounded_parser_runs_in_the_loop(tmp_path):
     s = evaluate(ExpertPolicy, tmp_path / "grounded", parser="grounded", levels=(2,), episodes=2, image_size=64,
                  progress=False)

@@ -167,7 +167,7 @@ def load_checkpoint(path: str | Path, device="cpu") -> dict:
 
 def _check_resume(ck: dict, run: dict, cfg: ModelConfig, path: Path) -> None:
     problems = [f"{k}: checkpoint {ck.get(k)!r}, this run {v!r}" for k, v in run.items() if ck.get(k) != v]
-    saved = dict(ck["preset"])
+    saved = ModelConfig.from_dict(ck["preset"]).to_dict()  # a field added since takes its default (the old behaviour)
     for k, v in cfg.to_dict().items():
         if k not in RESUMABLE_CHANGES and saved.get(k) != v:
             problems.append(f"preset.{k}: checkpoint {saved.get(k)!r}, this run {v!r}")

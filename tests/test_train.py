@@ -161,6 +161,14 @@ def test_refuses_to_overwrite_or_to_resume_a_different_run(data):
         tr.main(args_for(data, out, "--resume", "--bin-kind", "quantile", steps=3))
     with pytest.raises(ValueError, match="model"):
         tr.main(args_for(data, out, "--resume", model="rt1", steps=3))
+    with pytest.raises(ValueError, match="label_sigma"):
+        tr.main(args_for(data, out, "--resume", "--set", "label_sigma=0.02", steps=3))
+    # a checkpoint written before a preset field existed resumes: the field takes its default, the old behaviour
+    ck = torch.load(out / "last.pt", weights_only=True)
+    del ck["preset"]["label_sigma"]
+    torch.save(ck, out / "last.pt")
+    tr.main(args_for(data, out, "--resume", steps=3))
+    assert torch.load(out / "last.pt", weights_only=True)["step"] == 3
 
 
 def test_two_processes_under_torchrun_with_gloo(data):

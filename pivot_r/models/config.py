@@ -110,12 +110,11 @@ PAPER = ModelConfig()
 # Sized on this project's 2-core CPU (README: the measurement): 4 models x 5000 steps x 64 samples train in
 # about an hour on ~65 k frames, about 5 epochs each. No dropout: at 5 epochs these models underfit rather
 # than overfit, and dropout costs a tenth of a CPU training step.
-# Soft bin targets (label_sigma 0.02 = 2.6 uniform bins): trained 1000 steps on 800 level-1 pick demos, PIVOT-R
-# picked in 15 of 48 fresh scenes against 4 of 48 with one-hot targets and 6 of 48 with sigma 0.05 (README).
+# One-hot bin targets, as RT-1 and the paper. Soft ones (--set label_sigma=0.02) helped PIVOT-R learn one skill
+# from 800 demos, but did not change the full run's four models beyond noise (README, "Soft bin targets").
 CPU = ModelConfig(
     scene_layers=4, action_layers=2, d_model=128, heads=4, ffn_mult=2.0, dropout=0.0, history=3,
     token_dim=340, text_dim=384,    # SimCLIP tokens (256 ViT + 6 keypoint channels x 14 keypoints) and MiniLM tokens
-    label_sigma=0.02,
     lr=5e-4, weight_decay=0.01, warmup_steps=300, batch_size=64, steps=5000,
     log_every=10, eval_every=500, val_batches=20, checkpoint_every=250,
 )

@@ -10,9 +10,9 @@ What one run does
   is skill k mod len(skills)). Every episode's seed comes from `pivot_r.collect.episode_seed(--seed, level,
   skill, j)`, j counting that skill's episodes in the level, so a seed depends only on what the episode is.
   Instructions use the held-out "test" phrasings (`--phrasing train` plays the training templates instead, to
-  tell a policy's motor skill from its language generalisation; such a run cannot go into a table). A run refuses (ValueError, before anything starts) any
-  episode whose seed the policy's training dataset holds: the seeds of its demos, and every seed its
-  collection attempted.
+  tell a policy's motor skill from its language generalisation; such a run cannot go into a table). A run
+  refuses (ValueError, before anything starts) any episode whose seed the policy's training dataset holds: the
+  seeds of its demos, and every seed its collection attempted.
 * Each step (the sync executor of DESIGN §11): the parser reads `Observation.from_env(obs, info, history)`
   and names the current primitive; its text goes to `policy.act(obs, instruction, primitive_text)`; the
   action goes to the env, which runs at the checkpoint's control rate. The policy's, the simulator's

@@ -266,6 +266,7 @@ def test_training_phrasings_are_a_diagnostic_that_no_table_takes(expert_run, tmp
     s = evaluate(ExpertPolicy, tmp_path / "train", phrasing="train", levels=(1,), episodes=8, image_size=64,
                  progress=False)
     assert s["phrasing"] == "train"
+
     def opens_with(split, record):  # level 1 templates are "verb {slot} ...": the words before the first slot
         return any(record["instruction"].startswith(t.split("{")[0]) for t in I.TEMPLATES[1][split][record["skill"]])
 

@@ -409,7 +409,8 @@ class EpisodeRunner:
             done = terminated or truncated
         record = {
             "key": job.key, "level": job.level, "skill": job.skill, "episode": job.episode, "seed": job.seed,
-            "variation": self.settings["variation"], "instruction": info["instruction"], "target": info["target"],
+            "variation": self.settings["variation"], "phrasing": self.settings["phrasing"],
+            "instruction": info["instruction"], "target": info["target"],
             "success": bool(info["success"]), "steps": int(info["steps"]), "parser_failures": failures,
             "parser_errors": errors, "parser_error": first_error, "policy_privileged": self.privileged,
             # where the episode got to (privileged progress, for the failure analysis of notebook 05)

@@ -406,10 +406,11 @@ def replay_frames(policy_factory: Callable, record: Mapping, *, image_size: int,
     """Re-run one logged episode from its seed (evaluation is deterministic for a deterministic policy) and
     render `count` frames of it: (the re-run's record, steps, images). Compare the record with the logged one
     to check it is the same episode."""
-    from ..evaluate import EpisodeJob, EpisodeRunner
+    from ..evaluate import PHRASING, EpisodeJob, EpisodeRunner
 
     runner = EpisodeRunner({"image_size": image_size, "control_hz": control_hz, "parser": parser,
-                            "variation": record["variation"], "policy_factory": policy_factory})
+                            "variation": record["variation"], "phrasing": record.get("phrasing", PHRASING),
+                            "policy_factory": policy_factory})
     try:
         job = EpisodeJob(record["level"], record["skill"], record["episode"], record["seed"])
         again, qpos = runner.run(job, record_qpos=True)

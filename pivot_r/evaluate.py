@@ -682,7 +682,8 @@ def restrict_levels(summary: Mapping, levels: Sequence[int]) -> dict:
     return {**summary, "levels": keep, "success": success}
 
 
-def _one_parser(summaries) -> dict:
+def _table_parser(summaries) -> dict:
+    """The one parser every run of a table used; runs of the training phrasings, or of mixed parsers, are refused."""
     trained = [s.get("command") or "a run" for s in summaries if s.get("phrasing", PHRASING) != PHRASING]
     if trained:
         raise ValueError(f"a table is of held-out phrasings; {trained[0]} used the training ones")
@@ -705,7 +706,7 @@ def main_table(runs: Mapping[str, object], preset: str, command: str) -> dict:
         row.update(mean=s["success"]["mean"], ms_per_step=s["ms_per_step"]["policy"]["mean"],
                    episodes_per_level=s["episodes_per_level"])
         models[name] = row
-    return {"preset": preset, **_one_parser(summaries.values()), "command": command, "models": models}
+    return {"preset": preset, **_table_parser(summaries.values()), "command": command, "models": models}
 
 
 def generalization_table(runs: Mapping[str, Mapping[str, object]], preset: str, command: str) -> dict:
@@ -734,7 +735,7 @@ def generalization_table(runs: Mapping[str, Mapping[str, object]], preset: str, 
         models[name] = row
     if len(levels) > 1:
         raise ValueError(f"the runs evaluated different levels: {sorted(levels)}")
-    return {"preset": preset, **_one_parser(every), "command": command,
+    return {"preset": preset, **_table_parser(every), "command": command,
             "levels": list(levels.pop()) if levels else [], "models": models}
 
 

@@ -3,6 +3,8 @@ r"""Collect expert demonstrations into one HDF5 file, in parallel.
     python -m pivot_r.collect --levels 1 2 3 4 --skills all --episodes-per-task 10 --seed 0 \
         --workers 2 --out data/miniwave.hdf5
 
+`--episodes-per-skill pick=200 ...` gives some skills more episodes per level than --episodes-per-task.
+
 Each (level, skill, k) episode gets its own seed derived from --seed, so the same --seed gives the same
 demos whatever the number of workers or their scheduling. Failed demos are dropped and counted; the
 summary's last line is `kept=K attempted=A`.
@@ -60,13 +62,25 @@ def episode_seed(base: int, level: int, skill: str, episode: int) -> int:
     return int(np.random.SeedSequence([base, level, SKILLS.index(skill), episode]).generate_state(1)[0])
 
 
-def make_jobs(levels, skills, episodes: int, seed: int) -> list[Job]:
+def make_jobs(levels, skills, episodes: int, seed: int, per_skill: dict[str, int] | None = None) -> list[Job]:
+    """Every episode to run: `episodes` per (level, skill), or `per_skill[skill]` for the skills it names.
+    A skill's first n episodes are the same whatever the count, so a larger dataset holds a smaller one."""
     jobs = []
     for level in levels:
         for skill in skills:
-            for k in range(episodes):
+            for k in range((per_skill or {}).get(skill, episodes)):
                 jobs.append(Job(level, skill, k, episode_seed(seed, level, skill, k)))
     return jobs
+
+
+def planned_seeds(env_config: dict) -> set[int]:
+    """Every episode seed a dataset's collection attempted, kept or not, from the plan its env_config records
+    (empty for a file that records none)."""
+    if not all(k in env_config for k in ("seed", "levels", "skills", "episodes_per_task")):
+        return set()
+    jobs = make_jobs(env_config["levels"], env_config["skills"], env_config["episodes_per_task"], env_config["seed"],
+                     env_config.get("episodes_per_skill"))
+    return {j.seed for j in jobs}
 
 
 # ------------------------------------------------------------------------------------------ arguments
@@ -101,7 +115,7 @@ def check_out(out) -> Path:
 
 def check_arguments(levels, skills, episodes: int, variation: str, *, workers: int = 1, noise: float = 0.0,
                     valid_fraction: float = 0.0, image_size: int = 224, control_hz: float = 10.0,
-                    phrasing: str = "train", out=None, seed: int = 0):
+                    phrasing: str = "train", out=None, seed: int = 0, per_skill: dict[str, int] | None = None):
     """Raise ValueError, saying what is allowed, for any bad argument; return the checked levels and skills.
 
     Called before anything starts (no worker, no file), so a typo never costs a run.
@@ -111,6 +125,12 @@ def check_arguments(levels, skills, episodes: int, variation: str, *, workers: i
     get_variation(variation)
     if int(episodes) != episodes or episodes < 1:
         raise ValueError(f"--episodes-per-task must be an integer >= 1, not {episodes}")
+    for skill, n in (per_skill or {}).items():
+        if skill not in skills:
+            raise ValueError(f"--episodes-per-skill names {skill!r}, which is not among the collected skills: "
+                             f"{', '.join(skills)}")
+        if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+            raise ValueError(f"--episodes-per-skill {skill}= must be an integer >= 1, not {n!r}")
     if int(seed) != seed or seed < 0:  # SeedSequence, which derives the episode seeds, takes no negatives
         raise ValueError(f"--seed must be an integer >= 0, not {seed}")
     if int(workers) != workers or workers < 1:
@@ -262,7 +282,7 @@ def run_jobs(jobs: list[Job], settings: dict, workers: int):
 # ------------------------------------------------------------------------------------------ collecting
 def collect(levels, skills, episodes: int, seed: int, out: str | Path, workers: int = 1, image_size: int = 224,
             variation: str = "seen", phrasing: str = "train", noise: float = 0.0, valid_fraction: float = 0.1,
-            progress: bool = True, control_hz: float = 10.0) -> dict:
+            progress: bool = True, control_hz: float = 10.0, per_skill: dict[str, int] | None = None) -> dict:
     """Collect and write the dataset; returns the summary (per skill / level attempted and kept).
 
     Raises ValueError for a bad argument (before starting anything) and CollectError when the run cannot
@@ -274,15 +294,16 @@ def collect(levels, skills, episodes: int, seed: int, out: str | Path, workers: 
 
     levels, skills = check_arguments(levels, skills, episodes, variation, workers=workers, noise=noise,
                                      valid_fraction=valid_fraction, image_size=image_size,
-                                     control_hz=control_hz, phrasing=phrasing, out=out, seed=seed)
+                                     control_hz=control_hz, phrasing=phrasing, out=out, seed=seed,
+                                     per_skill=per_skill)
     out = Path(out)
-    jobs = make_jobs(levels, skills, episodes, seed)
+    jobs = make_jobs(levels, skills, episodes, seed, per_skill)
     workers = worker_count(workers, len(jobs))
     settings = {"image_size": image_size, "phrasing": phrasing, "noise": noise, "variation": variation,
                 "control_hz": control_hz}
     env_config = {**asdict(EnvConfig(image_size=image_size, phrasing=phrasing, control_hz=control_hz)),
                   "variation": variation, "noise": noise, "seed": seed, "levels": levels, "skills": skills,
-                  "episodes_per_task": episodes}
+                  "episodes_per_task": episodes, **({"episodes_per_skill": dict(per_skill)} if per_skill else {})}
     stats = {"skill": defaultdict(lambda: [0, 0]), "level": defaultdict(lambda: [0, 0])}
     lengths = []
     durations: dict[str, list[float]] = defaultdict(list)  # seconds of each kept demo, per skill
@@ -371,6 +392,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--levels", type=int, nargs="+", default=list(LEVELS))
     p.add_argument("--skills", nargs="+", default=["all"], help=f"'all' or some of: {' '.join(SKILLS)}")
     p.add_argument("--episodes-per-task", type=int, default=10, help="episodes per (level, skill)")
+    p.add_argument("--episodes-per-skill", nargs="+", default=[], metavar="SKILL=N",
+                   help="more (or fewer) episodes per level for the skills named, e.g. pick=200")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--workers", type=int, default=1, help="worker processes (capped at the jobs and the cores)")
     p.add_argument("--out", required=True, help="the dataset file to write (.hdf5 or .h5)")
@@ -385,14 +408,27 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
+def parse_per_skill(items: list[str]) -> dict[str, int]:
+    """["pick=200", ...] -> {"pick": 200, ...}; ValueError saying the form for anything else."""
+    out = {}
+    for item in items:
+        skill, sep, n = item.partition("=")
+        if not sep or not n.strip().isdigit():
+            raise ValueError(f"--episodes-per-skill takes SKILL=N with N a whole number, e.g. pick=200 (got {item!r})")
+        out[skill.strip()] = int(n)
+    return out
+
+
 def main(argv=None) -> int:
     p = _parser()
     args = p.parse_args(argv)
     skills = list(SKILLS) if args.skills == ["all"] else args.skills
     try:
+        per_skill = parse_per_skill(args.episodes_per_skill)
         check_arguments(args.levels, skills, args.episodes_per_task, args.variation, workers=args.workers,
                         noise=args.noise, valid_fraction=args.valid_fraction, image_size=args.image_size,
-                        control_hz=args.control_hz, phrasing=args.phrasing, out=args.out, seed=args.seed)
+                        control_hz=args.control_hz, phrasing=args.phrasing, out=args.out, seed=args.seed,
+                        per_skill=per_skill)
         if args.summary_json and (Path(args.summary_json).is_dir() or Path(args.summary_json).suffix != ".json"):
             raise ValueError(f"--summary-json must name a .json file, not {args.summary_json!r}")
     except ValueError as e:
@@ -404,7 +440,7 @@ def main(argv=None) -> int:
     try:
         summary = collect(args.levels, skills, args.episodes_per_task, args.seed, args.out, args.workers,
                           args.image_size, args.variation, args.phrasing, args.noise, args.valid_fraction,
-                          control_hz=args.control_hz)
+                          control_hz=args.control_hz, per_skill=per_skill)
     except BaseException as e:  # collect() has cleaned up (no file, no worker) whatever ended it
         if _INTERRUPTED or isinstance(e, KeyboardInterrupt):
             print("interrupted: no dataset was written", file=sys.stderr)

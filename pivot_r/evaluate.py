@@ -59,7 +59,7 @@ import numpy as np
 from tqdm import tqdm
 
 from .atomic import write_json
-from .collect import CollectError, OutputLock, check_arguments, episode_seed, make_jobs, worker_count
+from .collect import CollectError, OutputLock, check_arguments, episode_seed, planned_seeds, worker_count
 from .config import smoke_or
 from .sim.skills import LEVELS, SKILLS
 from .workpool import OrderedPool, PoolError
@@ -175,11 +175,9 @@ def training_data(path, content_id: str | None = None) -> TrainingData:
                                   f"{info.content_id}, the checkpoint's is {content_id}): it was re-collected, "
                                   "so its seeds say nothing about what the policy saw; pass the original --dataset")
         seeds = {int(f["data"][name].attrs["seed"]) for name in info.demos}
-    cfg = info.env_config
     # Failed demos are dropped from the file, but their scenes were still seen by the collector's seed
     # stream; a dataset that records its collection plan gives every seed it attempted.
-    if all(k in cfg for k in ("seed", "levels", "skills", "episodes_per_task")):
-        seeds |= {j.seed for j in make_jobs(cfg["levels"], cfg["skills"], cfg["episodes_per_task"], cfg["seed"])}
+    seeds |= planned_seeds(info.env_config)
     return TrainingData(path, info.content_id, info.image_size, 1.0 / info.dt, frozenset(seeds))
 
 

@@ -77,6 +77,9 @@ BAD_CLI = [
     (["--variation", "bogus"], "bogus"),
     (["--skills", "juggle"], "juggle"),
     (["--summary-json", "/tmp"], "--summary-json must name a .json file"),
+    (["--episodes-per-skill", "pick3"], "--episodes-per-skill takes SKILL=N"),
+    (["--episodes-per-skill", "pick=0"], "--episodes-per-skill pick= must be an integer >= 1"),
+    (["--skills", "pick", "--episodes-per-skill", "place=3"], "names 'place', which is not among the collected"),
 ]
 
 
@@ -128,6 +131,18 @@ def test_collect_raises_value_error_for_the_same(tmp_path, kwargs, message):
     with pytest.raises(ValueError, match=message):
         col.collect(**kw)
     assert list(tmp_path.iterdir()) == []
+
+
+def test_episodes_per_skill_extends_a_smaller_plan_and_its_seeds():
+    small = col.make_jobs([1, 2], ["pick", "place"], 2, seed=4)
+    big = col.make_jobs([1, 2], ["pick", "place"], 2, seed=4, per_skill={"pick": 5})
+    count = {(lv, sk): sum(j.level == lv and j.skill == sk for j in big) for lv in (1, 2) for sk in ("pick", "place")}
+    assert count == {(1, "pick"): 5, (1, "place"): 2, (2, "pick"): 5, (2, "place"): 2}
+    assert set(small) < set(big)  # the same first episodes: a larger dataset holds the smaller one
+    plan = {"seed": 4, "levels": [1, 2], "skills": ["pick", "place"], "episodes_per_task": 2}
+    assert col.planned_seeds(plan) == {j.seed for j in small}
+    assert col.planned_seeds({**plan, "episodes_per_skill": {"pick": 5}}) == {j.seed for j in big}
+    assert col.planned_seeds({"seed": 4}) == set()
 
 
 def test_workers_are_capped_at_jobs_and_cores(capsys):

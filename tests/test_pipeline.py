@@ -18,6 +18,15 @@ def test_dry_run_lists_every_resumable_stage(capsys):
     assert lines[-1].startswith("[pipeline] tables:")
 
 
+def test_collect_gives_the_object_relative_skills_more_demos(tmp_path):
+    cfg = pipeline.RunConfig(dataset=tmp_path / "missing.hdf5")
+    [collect] = pipeline.commands(cfg)["collect"]
+    per_skill = collect[collect.index("--episodes-per-skill") + 1:collect.index("--seed")]
+    assert collect[collect.index("--episodes-per-task") + 1] == "55"
+    assert per_skill == [f"{s}=200" for s in ("pick", "move_near", "push_front", "push_aside", "knock_over")]
+    assert pipeline.commands(pipeline.RunConfig(dataset=tmp_path))["collect"] == []  # an existing one is kept
+
+
 def test_generalisation_uses_levels_2_to_4_of_the_seen_run():
     summary = {"levels": [1, 2, 3, 4], "success": {"level_1": 90.0, "level_2": 60.0, "level_3": 40.0,
                                                    "level_4": 20.0, "mean": 52.5}}

@@ -122,6 +122,17 @@ def test_minilm_tokens_mask_and_memo():
         make_text_encoder("bert")
 
 
+def test_minilm_loads_without_a_progress_bar_and_leaves_the_setting_alone(capfd):
+    from transformers.utils import logging as hf_logging
+
+    from pivot_r.encoders.text import MiniLMTextEncoder
+
+    assert hf_logging.is_progress_bar_enabled()
+    MiniLMTextEncoder()
+    assert "Loading weights" not in capfd.readouterr().err
+    assert hf_logging.is_progress_bar_enabled()
+
+
 # ----------------------------------------------------------------------------------------------- frame bank
 def test_frame_bank_labels_agree_with_the_images(tiny_bank):
     bank = fb.load_bank(tiny_bank)

@@ -27,3 +27,20 @@ def write_text(path, text: str) -> Path:
 
 def write_json(path, payload, indent: int = 1) -> Path:
     return write_text(path, json.dumps(payload, indent=indent) + "\n")
+
+
+def save_torch(obj, path) -> Path:
+    """torch.save, atomically. The temporary name is fixed (not random) because torch names the archive inside
+    the file after the file: the same object then gives the same bytes whenever it is saved, which matters where
+    a file's hash is its identity (SimCLIP checkpoints). One writer per path, which every caller here is."""
+    import torch
+
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp")
+    try:
+        torch.save(obj, tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    return path

@@ -33,6 +33,7 @@ import numpy as np
 import torch
 
 from . import waypoints as wp
+from .atomic import save_torch, write_json
 from .config import smoke_or
 from .models import MODELS, make_model, model_class
 from .models.config import PRESETS, ModelConfig, get_preset
@@ -148,12 +149,6 @@ class Dist:
 
 
 # ------------------------------------------------------------------------------------- checkpoints
-def save_atomic(obj, path: Path) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    torch.save(obj, tmp)
-    os.replace(tmp, path)
-
-
 def load_checkpoint(path: str | Path, device="cpu") -> dict:
     """A policy checkpoint, loaded with weights_only=True (plain types and tensors only), checked for format."""
     path = Path(path)
@@ -205,9 +200,7 @@ class Metrics:
             if "loss" in r:
                 epochs.setdefault(int(r["epoch"]), []).append(r["loss"])
         per_epoch = [{"epoch": e, "mean_loss": round(float(np.mean(v)), 6)} for e, v in sorted(epochs.items())]
-        tmp = self.json.with_name(".metrics.json.tmp")
-        tmp.write_text(json.dumps({"run": self.run, **extra, "epochs": per_epoch, "history": self.rows}, indent=1))
-        os.replace(tmp, self.json)
+        write_json(self.json, {"run": self.run, **extra, "epochs": per_epoch, "history": self.rows})
 
 
 # ------------------------------------------------------------------------------------------ training
@@ -320,7 +313,7 @@ def train(args) -> dict:
     metrics = Metrics(out, description, step) if dist.main else None
 
     def checkpoint(path: Path) -> None:
-        save_atomic({"format": FORMAT, "version": VERSION, **run, "preset_name": args.preset,
+        save_torch({"format": FORMAT, "version": VERSION, **run, "preset_name": args.preset,
                      "preset": cfg.to_dict(), "token_dim": cfg.token_dim, "text_dim": cfg.text_dim,
                      "model_state": model.state_dict(), "tokenizer": model.tokenizer.state_dict(),
                      "control_hz": meta["control_hz"], "step": step, "optimizer": optimizer.state_dict(),

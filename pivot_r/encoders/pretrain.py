@@ -27,7 +27,6 @@ from __future__ import annotations
 import argparse
 import csv
 import math
-import os
 import signal
 import sys
 import time
@@ -38,6 +37,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from ..atomic import save_torch
 from ..config import DATA_DIR, smoke_or
 from . import frames as fb
 from .base import GRID, NUM_TOKENS, to_input
@@ -220,12 +220,6 @@ def _lr(cfg: PretrainConfig, step: int, progress: float) -> float:
     return cfg.lr * warm * 0.5 * (1 + math.cos(math.pi * min(1.0, progress)))
 
 
-def _atomic_save(obj, path: Path) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    torch.save(obj, tmp)
-    os.replace(tmp, path)
-
-
 class _Stop:
     """Turns SIGTERM into a clean stop at the next step (Ctrl-C too), so the state is saved."""
 
@@ -293,7 +287,7 @@ def pretrain(cfg: PretrainConfig, out: str | Path, resume: bool = False, bank_pa
     def save(ev: dict) -> None:
         out.parent.mkdir(parents=True, exist_ok=True)
         save_checkpoint(model, out, summary(ev))
-        _atomic_save({"config": cfg.identity(), "bank_content_id": bank.content_id, "model": model.state_dict(),
+        save_torch({"config": cfg.identity(), "bank_content_id": bank.content_id, "model": model.state_dict(),
                       "optimizer": optimizer.state_dict(), "generator": gen.get_state(), "torch_rng": torch.get_rng_state(),
                       "step": step, "elapsed_s": elapsed, "log": log}, state_file)
 

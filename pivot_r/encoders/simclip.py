@@ -25,13 +25,13 @@ readout (the "keypoint-style readout" of issue 7), for every keypoint:
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 
 import open_clip
 import torch
 import torch.nn as nn
 
+from ..atomic import save_torch
 from ..config import DATA_DIR
 from . import frames as fb
 from .base import GRID, NUM_TOKENS, ImageEncoder, quiet_logging, sha256_file, to_input
@@ -148,16 +148,7 @@ def save_checkpoint(model: SimCLIP, path: str | Path, train: dict | None = None)
     path.parent.mkdir(parents=True, exist_ok=True)
     blob = {"format": FORMAT, "version": 1, "arch": model.arch, "model_cfg": model_config(model.arch),
             "state_dict": model.state_dict(), "train": train or {}}
-    # A fixed temporary name: torch names the archive inside the file after the file, and the encoder's identity is
-    # the file's hash, so the same weights must give the same bytes whenever they are saved.
-    tmp = path.with_name(f".{path.name}.tmp")
-    try:
-        torch.save(blob, tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+    return save_torch(blob, path)  # the encoder's identity is this file's hash: save_torch's bytes are stable
 
 
 def load_checkpoint(path: str | Path) -> tuple[SimCLIP, dict]:

@@ -317,7 +317,9 @@ def train(args) -> dict:
                      "preset": cfg.to_dict(), "token_dim": cfg.token_dim, "text_dim": cfg.text_dim,
                      "model_state": model.state_dict(), "tokenizer": model.tokenizer.state_dict(),
                      "control_hz": meta["control_hz"], "step": step, "optimizer": optimizer.state_dict(),
-                     "rng": {"seed": args.seed, "torch": torch.get_rng_state()}, "best_val_loss": best}, path)
+                     # no generator state: every step reseeds from (seed, step, rank), so a resumed run
+                     # draws what an unbroken one would (tests/test_train.py checks)
+                     "rng": {"seed": args.seed}, "best_val_loss": best}, path)
 
     def evaluate_and_save(final: bool) -> None:
         nonlocal best

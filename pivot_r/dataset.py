@@ -6,6 +6,7 @@ and everything is validated by `pivot_r.data` as it is read.
 from __future__ import annotations
 
 import os
+from collections import OrderedDict
 from pathlib import Path
 
 import h5py
@@ -28,10 +29,15 @@ class HDF5Frames:
     against its stored CRC-32 (given in `crc32` by the dataset that indexed the file, or read on demand).
     """
 
+    open_handles = 8  # demos whose obs/rgb stays open between reads
+
     def __init__(self, path: str | Path, content_id: str | None = None, crc32: dict[str, np.ndarray] | None = None):
         self.path, self.content_id = Path(path), content_id
         self._crc32 = dict(crc32 or {})
-        self._rgb: dict[str, h5py.Dataset] = {}  # checked obs/rgb handles of the file open now
+        # checked obs/rgb handles of the file open now, the most recently read last. Bounded: each open h5py
+        # dataset keeps its own chunk cache, so a handle per demo held the whole decoded dataset in memory
+        # (24 GB, killed, when the cache of a 4,600-demo dataset was built)
+        self._rgb: OrderedDict[str, h5py.Dataset] = OrderedDict()
         self._file: h5py.File | None = None
         self._info: FileInfo | None = None
         self._pid = os.getpid()
@@ -40,7 +46,7 @@ class HDF5Frames:
         if self._file is not None and self._pid != os.getpid():
             self._file = None  # inherited through a fork: drop it, never use it from here
         if self._file is None:
-            self._rgb = {}
+            self._rgb = OrderedDict()
             f = _open_h5(self.path)
             try:
                 info = file_info(self.path, f)
@@ -62,14 +68,18 @@ class HDF5Frames:
             self._crc32[name] = read_demo(self.path, f, name, info)["obs/rgb_crc32"]
         crc32 = self._crc32[name]
         where = _where(self.path, name)
-        if name not in self._rgb:
+        if name in self._rgb:
+            self._rgb.move_to_end(name)
+        else:
             g = _child(str(self.path), _child(str(self.path), f, "data", h5py.Group), name, h5py.Group)
             spec = array_specs(len(crc32) - 1, info.image_size, info.nq)["obs/rgb"]
             self._rgb[name] = _dataset(where, g, "obs/rgb", *spec)
+            while len(self._rgb) > self.open_handles:
+                self._rgb.popitem(last=False)
         return _read_frames(where, self._rgb[name], indices, crc32)
 
     def close(self) -> None:
-        self._rgb = {}
+        self._rgb = OrderedDict()
         if getattr(self, "_file", None) is not None and self._pid == os.getpid():
             try:
                 self._file.close()
@@ -79,7 +89,7 @@ class HDF5Frames:
 
     def __getstate__(self):  # picklable for spawned DataLoader workers: the handle is reopened there
         state = dict(self.__dict__)
-        state["_file"], state["_info"], state["_rgb"] = None, None, {}
+        state["_file"], state["_info"], state["_rgb"] = None, None, OrderedDict()
         return state
 
     def __del__(self):

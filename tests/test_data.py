@@ -291,6 +291,19 @@ def test_swappable_frame_source(synthetic):
     frames.close()
 
 
+def test_frame_source_keeps_few_demos_open(tmp_path):
+    # every open h5py dataset keeps a chunk cache: one handle per demo once held a whole 4,600-demo dataset's
+    # decoded frames in memory (24 GB) while its feature cache was built
+    path = write_synthetic(tmp_path / "five.hdf5", demos=5)
+    frames = dataset.HDF5Frames(path)
+    frames.open_handles = 2
+    for k in (0, 1, 2, 1, 3, 4, 1):
+        assert np.array_equal(frames.read(f"demo_{k}", [2, 0]), synthetic_demo(k).rgb[[2, 0]])
+        assert len(frames._rgb) <= 2
+    assert list(frames._rgb) == ["demo_4", "demo_1"]  # the least recently read are closed first
+    frames.close()
+
+
 # ------------------------------------------------------------------------------------------ writer checks
 @pytest.mark.parametrize("env, match", [
     ({"image_size": 16}, "control_hz"),

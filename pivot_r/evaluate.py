@@ -680,8 +680,10 @@ def restrict_levels(summary: Mapping, levels: Sequence[int]) -> dict:
     return {**summary, "levels": keep, "success": success}
 
 
-def _table_parser(summaries) -> dict:
-    """The one parser every run of a table used; runs of the training phrasings, or of mixed parsers, are refused."""
+def _table_header(summaries) -> dict:
+    """The one parser every run of a table used, and the content ids of the datasets its models were trained on
+    (one, when they share their data as the pipeline's do). Runs of the training phrasings, or of mixed parsers,
+    are refused."""
     trained = [s.get("command") or "a run" for s in summaries if s.get("phrasing", PHRASING) != PHRASING]
     if trained:
         raise ValueError(f"a table is of held-out phrasings; {trained[0]} used the training ones")
@@ -689,7 +691,8 @@ def _table_parser(summaries) -> dict:
     if len(parsers) != 1:
         raise ValueError(f"one table, one parser: these runs used {sorted(p for p, _ in parsers)}")
     name, privileged = parsers.pop()
-    return {"parser": name, "parser_privileged": privileged}
+    datasets = sorted({s["training_dataset"]["content_id"] for s in summaries if s.get("training_dataset")})
+    return {"parser": name, "parser_privileged": privileged, "training_datasets": datasets}
 
 
 def main_table(runs: Mapping[str, object], preset: str, command: str) -> dict:
@@ -704,7 +707,7 @@ def main_table(runs: Mapping[str, object], preset: str, command: str) -> dict:
         row.update(mean=s["success"]["mean"], ms_per_step=s["ms_per_step"]["policy"]["mean"],
                    episodes_per_level=s["episodes_per_level"])
         models[name] = row
-    return {"preset": preset, **_table_parser(summaries.values()), "command": command, "models": models}
+    return {"preset": preset, **_table_header(summaries.values()), "command": command, "models": models}
 
 
 def generalization_table(runs: Mapping[str, Mapping[str, object]], preset: str, command: str) -> dict:
@@ -733,7 +736,7 @@ def generalization_table(runs: Mapping[str, Mapping[str, object]], preset: str, 
         models[name] = row
     if len(levels) > 1:
         raise ValueError(f"the runs evaluated different levels: {sorted(levels)}")
-    return {"preset": preset, **_table_parser(every), "command": command,
+    return {"preset": preset, **_table_header(every), "command": command,
             "levels": list(levels.pop()) if levels else [], "models": models}
 
 

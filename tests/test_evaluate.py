@@ -92,8 +92,11 @@ def test_replays_of_a_success_and_a_failure(expert_run, zero_run):
 
 def test_tables(expert_run, zero_run):
     table = main_table({"expert": expert_run[0], "zeros": zero_run[1]}, preset="smoke", command="make demo")
-    assert set(table) == {"preset", "parser", "parser_privileged", "command", "models"}
+    assert set(table) == {"preset", "parser", "parser_privileged", "training_datasets", "command", "models"}
     assert table["parser"] == "oracle" and table["parser_privileged"] is True
+    assert table["training_datasets"] == []  # scripted policies: trained on nothing
+    trained = {**zero_run[1], "training_dataset": {"path": "d.hdf5", "content_id": "c0ffee"}}
+    assert main_table({"zeros": trained}, preset="smoke", command="x")["training_datasets"] == ["c0ffee"]
     row = table["models"]["expert"]
     assert set(row) == {"level_1", "level_2", "mean", "ms_per_step", "episodes_per_level"}
     assert row["mean"] == expert_run[1]["success"]["mean"] and row["episodes_per_level"] == 8

@@ -36,10 +36,9 @@ class RunConfig:
     preset: str = "cpu"
     dataset: Path = DATA_DIR / "miniwave.hdf5"
     episodes_per_task: int = 55       # per skill and level; the expert keeps >= 52 of them (README)
-    # The skills whose motion depends on where the object stands get more: with 55 demos per level the
-    # policies memorised scenes and missed the object in fresh ones (README, "Where level 1 loses its points")
-    episodes_per_skill: dict[str, int] = field(default_factory=lambda: dict.fromkeys(
-        ("pick", "move_near", "push_front", "push_aside", "knock_over"), 200))
+    # more for some skills (collect --episodes-per-skill). Empty by default: 200 per level for the five
+    # object-relative skills lowered every model's mean at this budget (README, "More demonstrations")
+    episodes_per_skill: dict[str, int] = field(default_factory=dict)
     encoder: str = "simclip"
     pretrain_minutes: float = 30.0    # the whole run (collect ... tables) must fit 3 hours on 2 cores
     parser: str = "oracle"
@@ -73,8 +72,9 @@ def commands(cfg: RunConfig) -> dict[str, list[list[str]]]:
     out: dict[str, list[list[str]]] = {s: [] for s in STAGES}
     if not cfg.dataset.exists():
         out["collect"].append([*py, "pivot_r.collect", "--levels", "1", "2", "3", "4", "--skills", "all",
-                               "--episodes-per-task", str(cfg.episodes_per_task), "--episodes-per-skill",
-                               *(f"{k}={n}" for k, n in cfg.episodes_per_skill.items()), "--seed", "0", "--workers",
+                               "--episodes-per-task", str(cfg.episodes_per_task),
+                               *(["--episodes-per-skill", *(f"{k}={n}" for k, n in cfg.episodes_per_skill.items())]
+                                 if cfg.episodes_per_skill else []), "--seed", "0", "--workers",
                                str(cfg.workers), "--image-size", "224", "--out", str(cfg.dataset)])
     if cfg.encoder == "simclip":
         out["pretrain"].append([*py, "pivot_r.encoders.pretrain", "--minutes", f"{cfg.pretrain_minutes:g}",

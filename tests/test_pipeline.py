@@ -18,12 +18,12 @@ def test_dry_run_lists_every_resumable_stage(capsys):
     assert lines[-1].startswith("[pipeline] tables:")
 
 
-def test_collect_gives_the_object_relative_skills_more_demos(tmp_path):
-    cfg = pipeline.RunConfig(dataset=tmp_path / "missing.hdf5")
+def test_collect_plans_55_per_task_and_more_for_the_skills_asked(tmp_path):
+    [collect] = pipeline.commands(pipeline.RunConfig(dataset=tmp_path / "missing.hdf5"))["collect"]
+    assert collect[collect.index("--episodes-per-task") + 1] == "55" and "--episodes-per-skill" not in collect
+    cfg = pipeline.RunConfig(dataset=tmp_path / "missing.hdf5", episodes_per_skill={"pick": 200, "knock_over": 90})
     [collect] = pipeline.commands(cfg)["collect"]
-    per_skill = collect[collect.index("--episodes-per-skill") + 1:collect.index("--seed")]
-    assert collect[collect.index("--episodes-per-task") + 1] == "55"
-    assert per_skill == [f"{s}=200" for s in ("pick", "move_near", "push_front", "push_aside", "knock_over")]
+    assert collect[collect.index("--episodes-per-skill") + 1:collect.index("--seed")] == ["pick=200", "knock_over=90"]
     assert pipeline.commands(pipeline.RunConfig(dataset=tmp_path))["collect"] == []  # an existing one is kept
 
 

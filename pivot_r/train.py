@@ -314,12 +314,12 @@ def train(args) -> dict:
 
     def checkpoint(path: Path) -> None:
         save_torch({"format": FORMAT, "version": VERSION, **run, "preset_name": args.preset,
-                     "preset": cfg.to_dict(), "token_dim": cfg.token_dim, "text_dim": cfg.text_dim,
-                     "model_state": model.state_dict(), "tokenizer": model.tokenizer.state_dict(),
-                     "control_hz": meta["control_hz"], "step": step, "optimizer": optimizer.state_dict(),
-                     # no generator state: every step reseeds from (seed, step, rank), so a resumed run
-                     # draws what an unbroken one would (tests/test_train.py checks)
-                     "rng": {"seed": args.seed}, "best_val_loss": best}, path)
+                    "preset": cfg.to_dict(), "token_dim": cfg.token_dim, "text_dim": cfg.text_dim,
+                    "model_state": model.state_dict(), "tokenizer": model.tokenizer.state_dict(),
+                    "control_hz": meta["control_hz"], "step": step, "optimizer": optimizer.state_dict(),
+                    # no generator state: every step reseeds from (seed, step, rank), so a resumed run
+                    # draws what an unbroken one would (tests/test_train.py checks)
+                    "rng": {"seed": args.seed}, "best_val_loss": best}, path)
 
     def evaluate_and_save(final: bool) -> None:
         nonlocal best

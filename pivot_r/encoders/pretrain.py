@@ -288,8 +288,8 @@ def pretrain(cfg: PretrainConfig, out: str | Path, resume: bool = False, bank_pa
         out.parent.mkdir(parents=True, exist_ok=True)
         save_checkpoint(model, out, summary(ev))
         save_torch({"config": cfg.identity(), "bank_content_id": bank.content_id, "model": model.state_dict(),
-                      "optimizer": optimizer.state_dict(), "generator": gen.get_state(), "torch_rng": torch.get_rng_state(),
-                      "step": step, "elapsed_s": elapsed, "log": log}, state_file)
+                    "optimizer": optimizer.state_dict(), "generator": gen.get_state(), "torch_rng": torch.get_rng_state(),
+                    "step": step, "elapsed_s": elapsed, "log": log}, state_file)
 
     stop = _Stop()
     old_term = signal.signal(signal.SIGTERM, stop) if hasattr(signal, "SIGTERM") else None

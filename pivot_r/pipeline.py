@@ -71,11 +71,11 @@ def commands(cfg: RunConfig) -> dict[str, list[list[str]]]:
     simclip = DATA_DIR / "checkpoints" / "simclip.pt"
     out: dict[str, list[list[str]]] = {s: [] for s in STAGES}
     if not cfg.dataset.exists():
+        per_skill = [f"{k}={n}" for k, n in cfg.episodes_per_skill.items()]
         out["collect"].append([*py, "pivot_r.collect", "--levels", "1", "2", "3", "4", "--skills", "all",
                                "--episodes-per-task", str(cfg.episodes_per_task),
-                               *(["--episodes-per-skill", *(f"{k}={n}" for k, n in cfg.episodes_per_skill.items())]
-                                 if cfg.episodes_per_skill else []), "--seed", "0", "--workers",
-                               str(cfg.workers), "--image-size", "224", "--out", str(cfg.dataset)])
+                               *(["--episodes-per-skill", *per_skill] if per_skill else []), "--seed", "0",
+                               "--workers", str(cfg.workers), "--image-size", "224", "--out", str(cfg.dataset)])
     if cfg.encoder == "simclip":
         out["pretrain"].append([*py, "pivot_r.encoders.pretrain", "--minutes", f"{cfg.pretrain_minutes:g}",
                                 "--frames", "20000", "--threads", "1", "--out", str(simclip), "--resume"])

@@ -170,6 +170,17 @@ def _check_resume(ck: dict, run: dict, cfg: ModelConfig, path: Path) -> None:
         raise ValueError(f"{path} cannot be resumed by this run; it differs in: " + "; ".join(problems))
 
 
+def resume_warning(ck: dict, world_size: int) -> str | None:
+    """A resume with another process count is allowed (the global batch stays the same), but each process then
+    draws other samples than the unbroken run would have: say so rather than let it pass as bit-exact.
+    Checkpoints from before world_size was saved say nothing."""
+    saved = ck.get("world_size")
+    if saved is None or saved == world_size:
+        return None
+    return (f"resuming a run trained with {saved} process(es) in {world_size}: training continues with the same "
+            "global batch, but its sample order differs from the unbroken run's, so it is not bit-exact")
+
+
 # ------------------------------------------------------------------------------------------ metrics
 class Metrics:
     """metrics.csv (appended, so a resumed run continues the file) and metrics.json (rewritten)."""
@@ -291,6 +302,9 @@ def train(args) -> dict:
     if args.resume and last.exists():
         ck = load_checkpoint(last, device)
         _check_resume(ck, run, cfg, last)
+        warning = resume_warning(ck, dist.world)
+        if warning and dist.main:
+            print(f"warning: {warning}", file=sys.stderr)
         model.load_state_dict(ck["model_state"])
         model.tokenizer.load_state_dict(ck["tokenizer"])
         optimizer.load_state_dict(ck["optimizer"])
@@ -316,7 +330,8 @@ def train(args) -> dict:
         save_torch({"format": FORMAT, "version": VERSION, **run, "preset_name": args.preset,
                     "preset": cfg.to_dict(), "token_dim": cfg.token_dim, "text_dim": cfg.text_dim,
                     "model_state": model.state_dict(), "tokenizer": model.tokenizer.state_dict(),
-                    "control_hz": meta["control_hz"], "step": step, "optimizer": optimizer.state_dict(),
+                    "control_hz": meta["control_hz"], "world_size": dist.world, "step": step,
+                    "optimizer": optimizer.state_dict(),
                     # no generator state: every step reseeds from (seed, step, rank), so a resumed run
                     # draws what an unbroken one would (tests/test_train.py checks)
                     "rng": {"seed": args.seed}, "best_val_loss": best}, path)

@@ -171,7 +171,7 @@ def test_refuses_to_overwrite_or_to_resume_a_different_run(data):
     assert torch.load(out / "last.pt", weights_only=True)["step"] == 3
 
 
-def test_two_processes_under_torchrun_with_gloo(data):
+def test_two_processes_under_torchrun_with_gloo(data, capsys):
     out = data["root"] / "ddp"
     cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",
            "-m", "pivot_r.train", *args_for(data, out, steps=3)]
@@ -183,6 +183,12 @@ def test_two_processes_under_torchrun_with_gloo(data):
     meta = json.loads((out / "metrics.json").read_text())
     assert meta["run"]["world_size"] == 2 and meta["finished"]
     assert len([r for r in meta["history"] if "loss" in r]) == 3  # rank 0 alone wrote the metrics
+    # resumed in one process: it goes on, and says that the sample order is no longer the unbroken run's
+    assert ck["world_size"] == 2
+    capsys.readouterr()
+    tr.main(args_for(data, out, "--resume", steps=4))
+    assert "not bit-exact" in capsys.readouterr().err
+    assert torch.load(out / "last.pt", weights_only=True)["world_size"] == 1
 
 
 def test_a_trained_checkpoint_is_evaluated_closed_loop_end_to_end(data):

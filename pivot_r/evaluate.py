@@ -710,6 +710,26 @@ def main_table(runs: Mapping[str, object], preset: str, command: str) -> dict:
     return {"preset": preset, **_table_header(summaries.values()), "command": command, "models": models}
 
 
+def ablation_table(runs: Mapping[str, object], reference: Mapping[str, object], description: str, preset: str,
+                   command: str) -> dict:
+    """A variant of the main run beside it: the variant's main table, the reference run's success per level, and
+    both runs' per-skill counts ([successes, episodes]), which say where a change of mean comes from."""
+    table = main_table(runs, preset, command)
+    base = main_table(reference, preset, "reference")
+    if base["parser"] != table["parser"]:
+        raise ValueError(f"an ablation compares like with like: parser {table['parser']!r} against "
+                         f"{base['parser']!r}")
+
+    def per_skill(group):
+        return {m: {k: [v["successes"], v["episodes"]] for k, v in load_summary(run)["per_skill"].items()}
+                for m, run in group.items()}
+
+    success = [k for k in next(iter(base["models"].values())) if k.startswith("level_") or k == "mean"]
+    return {"ablation": description, **table, "reference_datasets": base["training_datasets"],
+            "main_run": {m: {k: row[k] for k in success} for m, row in base["models"].items()},
+            "per_skill": per_skill(runs), "per_skill_main_run": per_skill(reference)}
+
+
 def generalization_table(runs: Mapping[str, Mapping[str, object]], preset: str, command: str) -> dict:
     """The generalisation table: runs[model][variation] is one run; each cell is that run's mean success over
     its levels (the paper uses levels 2-4); "mean" averages the variations."""

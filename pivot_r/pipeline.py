@@ -12,6 +12,11 @@ Every stage is a command of its own (printed before it runs, so any stage can be
 resumes: the dataset is skipped once written, pretraining and training continue from their saved state,
 evaluation from its per-episode log. Run the same command again after an interruption. `--dry-run` prints the
 commands only; `--stages` picks some.
+
+Variants (ablations) of the main run: `--name N` with what it changes, e.g. `--name noise03 --noise 0.3
+--variations seen`. A variant keeps its own dataset (data/miniwave-N.hdf5), checkpoints
+(data/checkpoints/<preset>-N/) and evaluations, and its tables stage writes data/results/ablation_N.json: its main
+table beside the main run's, with both runs' per-skill counts.
 """
 from __future__ import annotations
 
@@ -20,7 +25,7 @@ import json
 import shlex
 import subprocess
 import sys
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 
 from .atomic import write_json
@@ -29,16 +34,19 @@ from .config import DATA_DIR, RESULTS_DIR
 MODELS = ("pivot_r", "rt1", "bcz", "gr1")
 VARIATIONS = ("seen", "unseen_table", "changing_light", "more_distractors")
 STAGES = ("collect", "pretrain", "probe", "train", "evaluate", "tables")
+# RunConfig fields that do not change a run's results (where files go, how many processes, what is evaluated)
+NOT_RESULTS = ("name", "dataset", "python", "workers", "train_procs", "models", "variations")
 
 
 @dataclass
 class RunConfig:
     preset: str = "cpu"
-    dataset: Path = DATA_DIR / "miniwave.hdf5"
+    dataset: Path | None = None       # default: data/miniwave.hdf5, a variant's data/miniwave-<name>.hdf5
     episodes_per_task: int = 55       # per skill and level; the expert keeps >= 52 of them (README)
     # more for some skills (collect --episodes-per-skill). Empty by default: 200 per level for the five
     # object-relative skills lowered every model's mean at this budget (README, "More demonstrations")
     episodes_per_skill: dict[str, int] = field(default_factory=dict)
+    noise: float = 0.0                # collect --noise: DART-style noise on the actions the expert executes
     encoder: str = "simclip"
     pretrain_minutes: float = 30.0    # the whole run (collect ... tables) must fit 3 hours on 2 cores
     parser: str = "oracle"
@@ -49,14 +57,35 @@ class RunConfig:
     models: tuple[str, ...] = MODELS
     variations: tuple[str, ...] = VARIATIONS
     python: list[str] = field(default_factory=lambda: [sys.executable])
+    # a variant of the main run (an ablation) has a name of its own: its checkpoints and evaluations go to
+    # folders of that name, and its table to data/results/ablation_<name>.json beside the main run's
+    name: str = ""
+
+    def __post_init__(self):
+        if self.name and not self.name.replace("-", "").replace("_", "").isalnum():
+            raise ValueError(f"a run name is letters, digits, - and _ only, not {self.name!r}")
+        if self.dataset is None:
+            self.dataset = DATA_DIR / (f"miniwave-{self.name}.hdf5" if self.name else "miniwave.hdf5")
+
+    @property
+    def run_name(self) -> str:
+        return f"{self.preset}-{self.name}" if self.name else self.preset
+
+    def describe(self) -> str:
+        """What this run changes from the main one (the fields that differ from their defaults)."""
+        main = RunConfig(preset=self.preset)
+        changed = [f"{f.name} {getattr(self, f.name)}" for f in fields(self)
+                   if f.name not in NOT_RESULTS and getattr(self, f.name) != getattr(main, f.name)]
+        return (f"the main run with {', '.join(changed) or 'nothing changed'} (dataset {Path(self.dataset).name}); the same "
+                "encoder, preset, training budget and evaluation seeds otherwise")
 
     @property
     def checkpoints(self) -> Path:
-        return DATA_DIR / "checkpoints" / self.preset
+        return DATA_DIR / "checkpoints" / self.run_name
 
     @property
     def evals(self) -> Path:
-        return RESULTS_DIR / "eval" / self.preset
+        return RESULTS_DIR / "eval" / self.run_name
 
     def ckpt(self, model: str) -> Path:
         return self.checkpoints / model / "last.pt"
@@ -74,7 +103,8 @@ def commands(cfg: RunConfig) -> dict[str, list[list[str]]]:
         per_skill = [f"{k}={n}" for k, n in cfg.episodes_per_skill.items()]
         out["collect"].append([*py, "pivot_r.collect", "--levels", "1", "2", "3", "4", "--skills", "all",
                                "--episodes-per-task", str(cfg.episodes_per_task),
-                               *(["--episodes-per-skill", *per_skill] if per_skill else []), "--seed", "0",
+                               *(["--episodes-per-skill", *per_skill] if per_skill else []),
+                               *(["--noise", f"{cfg.noise:g}"] if cfg.noise else []), "--seed", "0",
                                "--workers", str(cfg.workers), "--image-size", "224", "--out", str(cfg.dataset)])
     if cfg.encoder == "simclip":
         out["pretrain"].append([*py, "pivot_r.encoders.pretrain", "--minutes", f"{cfg.pretrain_minutes:g}",
@@ -109,7 +139,8 @@ def write_tables(cfg: RunConfig, command: str) -> list[Path]:
     """main_table.json from the level 1-4 runs under `seen`, generalization.json from levels 2-4 under each
     variation (`seen` is then its levels 2-4 only, as in the paper). A table whose runs are not all finished
     is not written (and says so); the other one still is."""
-    from .evaluate import RESULTS_NAME, generalization_table, load_summary, main_table, restrict_levels
+    from .evaluate import (RESULTS_NAME, ablation_table, generalization_table, load_summary, main_table,
+                           restrict_levels)
 
     def finished(variations):
         missing = [cfg.eval_dir(m, v) for m in cfg.models for v in variations
@@ -119,6 +150,14 @@ def write_tables(cfg: RunConfig, command: str) -> list[Path]:
         return not missing
 
     written = []
+    if cfg.name:  # a variant: its main-table runs beside the main run's
+        if finished(["seen"]):
+            main = RunConfig(preset=cfg.preset, parser=cfg.parser, models=cfg.models)
+            table = ablation_table({m: cfg.eval_dir(m, "seen") for m in cfg.models},
+                                   {m: main.eval_dir(m, "seen") for m in cfg.models}, cfg.describe(), cfg.preset,
+                                   command)
+            written.append(write_json(RESULTS_DIR / f"ablation_{cfg.name}.json", table))
+        return written
     if finished(["seen"]):
         table = main_table({m: cfg.eval_dir(m, "seen") for m in cfg.models}, cfg.preset, command)
         written.append(write_json(RESULTS_DIR / "main_table.json", table))
@@ -135,7 +174,15 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m pivot_r.pipeline", description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split("\n\n", 1)[1])
     p.add_argument("--preset", default=d.preset, choices=["cpu", "smoke", "paper"])
-    p.add_argument("--dataset", type=Path, default=d.dataset)
+    p.add_argument("--dataset", type=Path, default=None,
+                   help="default data/miniwave.hdf5; with --name, data/miniwave-<name>.hdf5")
+    p.add_argument("--name", default=d.name,
+                   help="a variant of the main run (an ablation): its own dataset, data/checkpoints/<preset>-<name>/, "
+                        "evaluations, and table data/results/ablation_<name>.json")
+    p.add_argument("--noise", type=float, default=d.noise,
+                   help="DART-style noise on the actions the expert executes while collecting (collect --noise)")
+    p.add_argument("--variations", nargs="+", default=list(d.variations), choices=VARIATIONS,
+                   help="evaluation conditions (seen: the main table; the rest: the generalisation table)"),
     p.add_argument("--parser", default=d.parser, choices=["oracle", "grounded"])
     p.add_argument("--pretrain-minutes", type=float, default=d.pretrain_minutes)
     p.add_argument("--eval-episodes", type=int, default=d.eval_episodes)
@@ -145,19 +192,25 @@ def main(argv=None) -> int:
     p.add_argument("--stages", nargs="+", default=list(STAGES), choices=STAGES)
     p.add_argument("--dry-run", action="store_true", help="print the commands, run nothing")
     args = p.parse_args(argv)
-    if args.eval_episodes < 1 or args.pretrain_minutes <= 0 or args.train_procs < 1:
-        p.error("--eval-episodes and --train-procs must be >= 1 and --pretrain-minutes > 0")
-    cfg = RunConfig(preset=args.preset, dataset=args.dataset, parser=args.parser,
-                    pretrain_minutes=args.pretrain_minutes, eval_episodes=args.eval_episodes,
-                    models=tuple(args.models), train_procs=args.train_procs)
+    if args.eval_episodes < 1 or args.pretrain_minutes <= 0 or args.train_procs < 1 or args.noise < 0:
+        p.error("--eval-episodes and --train-procs must be >= 1, --pretrain-minutes > 0 and --noise >= 0")
+    if "seen" not in args.variations:
+        p.error("--variations must include seen: the main table, and the generalisation table's levels 2-4 of it")
+    try:
+        cfg = RunConfig(preset=args.preset, dataset=args.dataset, parser=args.parser,
+                        pretrain_minutes=args.pretrain_minutes, eval_episodes=args.eval_episodes,
+                        models=tuple(args.models), train_procs=args.train_procs, noise=args.noise,
+                        variations=tuple(v for v in VARIATIONS if v in args.variations), name=args.name)
+    except ValueError as e:
+        p.error(str(e))
     command = "python -m pivot_r.pipeline " + " ".join(sys.argv[1:] if argv is None else argv)
     plan = commands(cfg)
     for stage in STAGES:
         if stage not in args.stages:
             continue
         if stage == "tables":
-            print(f"[pipeline] tables: {RESULTS_DIR / 'main_table.json'}, {RESULTS_DIR / 'generalization.json'}",
-                  flush=True)
+            tables = ([f"ablation_{cfg.name}.json"] if cfg.name else ["main_table.json", "generalization.json"])
+            print(f"[pipeline] tables: {', '.join(str(RESULTS_DIR / t) for t in tables)}", flush=True)
             if not args.dry_run:
                 write_tables(cfg, command)
             continue

@@ -1,4 +1,6 @@
 """The documented full run (`python -m pivot_r.pipeline`): which commands it runs, and its table restriction."""
+import pytest
+
 from pivot_r import pipeline
 from pivot_r.evaluate import restrict_levels
 
@@ -82,3 +84,44 @@ def test_tables_are_written_from_finished_runs_only(tmp_path, monkeypatch, capsy
     assert pipeline.write_tables(cfg, "cmd")[-1] == tmp_path / "generalization.json"
     gen = json.loads((tmp_path / "generalization.json").read_text())
     assert gen["models"]["rt1"]["unseen_table"] == 30.0 and gen["models"]["pivot_r"]["seen"] == 80.0
+
+
+def test_a_named_variant_keeps_its_own_files_and_passes_its_change_to_collect(tmp_path):
+    cfg = pipeline.RunConfig(name="noise03", noise=0.3)
+    assert cfg.dataset.name == "miniwave-noise03.hdf5" and cfg.checkpoints.name == "cpu-noise03"
+    assert cfg.eval_dir("rt1", "seen").parts[-3:] == ("cpu-noise03", "rt1-oracle", "seen")
+    assert "noise 0.3" in cfg.describe() and "miniwave-noise03.hdf5" in cfg.describe()
+    [collect] = pipeline.commands(pipeline.RunConfig(dataset=tmp_path / "new.hdf5", noise=0.3))["collect"]
+    assert collect[collect.index("--noise") + 1] == "0.3"
+    [collect] = pipeline.commands(pipeline.RunConfig(dataset=tmp_path / "new.hdf5"))["collect"]
+    assert "--noise" not in collect  # the main run collects without noise
+    with pytest.raises(ValueError, match="run name"):
+        pipeline.RunConfig(name="../main")
+
+
+def test_a_variant_evaluating_seen_only_runs_no_generalisation_and_says_where_its_table_goes(capsys):
+    assert pipeline.main(["--dry-run", "--name", "x", "--noise", "0.1", "--variations", "seen"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    evaluate = [line for line in lines if line.startswith("[pipeline] evaluate:")]
+    assert len(evaluate) == len(pipeline.MODELS) and all("--variation seen" in line for line in evaluate)
+    assert all("cpu-x" in line for line in evaluate) and lines[-1].endswith("ablation_x.json")
+    with pytest.raises(SystemExit):
+        pipeline.main(["--dry-run", "--variations", "unseen_table"])  # the main table needs seen
+
+
+def test_a_variant_table_sits_beside_the_main_run_with_per_skill_counts(tmp_path, monkeypatch):
+    import json
+    from pivot_r.evaluate import RESULTS_NAME
+
+    monkeypatch.setattr(pipeline, "RESULTS_DIR", tmp_path)
+    main, variant = pipeline.RunConfig(models=("pivot_r",)), pipeline.RunConfig(models=("pivot_r",), name="v")
+    for cfg, success, picks in ((main, 40.0, 0), (variant, 60.0, 5)):
+        run = cfg.eval_dir("pivot_r", "seen")
+        run.mkdir(parents=True)
+        summary = {**_summary("seen", (1, 2, 3, 4), success), "per_skill": {"pick": {"successes": picks, "episodes": 28}}}
+        (run / RESULTS_NAME).write_text(json.dumps(summary))
+    assert pipeline.write_tables(variant, "cmd") == [tmp_path / "ablation_v.json"]
+    table = json.loads((tmp_path / "ablation_v.json").read_text())
+    assert table["models"]["pivot_r"]["mean"] == 60.0 and table["main_run"]["pivot_r"]["mean"] == 40.0
+    assert table["per_skill"]["pivot_r"]["pick"] == [5, 28] and table["per_skill_main_run"]["pivot_r"]["pick"] == [0, 28]
+    assert not (tmp_path / "main_table.json").exists()  # a variant never overwrites the main result

@@ -271,3 +271,23 @@ def test_shown_path_is_relative_inside_the_repository(tmp_path):
 
     assert str(vt.shown_path(config.ROOT / "data" / "results" / "x.json")) == "data/results/x.json"
     assert vt.shown_path(tmp_path / "x.json") == tmp_path / "x.json"  # PIVOT_R_DATA outside the repository
+
+
+def test_ablation_frame_reads_the_committed_ablations_beside_the_main_run():
+    import json
+
+    from pivot_r import config
+
+    paths = sorted(config.RESULTS_DIR.glob("ablation_*.json"))
+    tables = {p.stem.removeprefix("ablation_"): json.loads(p.read_text()) for p in paths}
+    assert {"label_sigma", "more_demos"} <= set(tables)
+    frame = vt.ablation_frame(tables)
+    assert frame.index.names == ["ablation", "model"] and len(frame) == 4 * len(tables)
+    row = frame.loc[("more_demos", "PIVOT-R")]
+    more = tables["more_demos"]
+    assert row["Mean"] == more["models"]["pivot_r"]["mean"] and row["main run mean"] == more["main_run"]["pivot_r"]["mean"]
+    assert row["change"] == row["Mean"] - row["main run mean"]
+    # the soft-target ablation names its reference "one_hot"
+    assert frame.loc[("label_sigma", "BC-Z"), "main run mean"] == tables["label_sigma"]["one_hot"]["bcz"]["mean"]
+    with pytest.raises(ValueError, match="no ablation"):
+        vt.ablation_frame({})

@@ -246,6 +246,24 @@ def generalization_frame(table: Mapping) -> pd.DataFrame:
     return main_frame(table, (*present, "mean", "ms_per_step", "episodes_per_level"))
 
 
+def ablation_frame(tables: Mapping[str, Mapping]) -> pd.DataFrame:
+    """data/results/ablation_*.json by name: one row per (ablation, model) with the variant's success per level
+    and mean, the main run's mean beside it, and the change. (The soft-target ablation calls its reference
+    "one_hot", the later ones "main_run".)"""
+    rows = {}
+    for name, table in tables.items():
+        reference = table.get("main_run") or table.get("one_hot") or {}
+        for m, row in table["models"].items():
+            main = reference.get(m, {}).get("mean", np.nan)
+            rows[(name, label(m))] = {**{c: row.get(c, np.nan) for c in (*LEVEL_COLUMNS, "mean")},
+                                      "main run mean": main, "change": row["mean"] - main}
+    if not rows:
+        raise ValueError("no ablation tables given")
+    frame = pd.DataFrame.from_dict(rows, orient="index").astype(float)
+    frame.index.names = ["ablation", "model"]
+    return frame.rename(columns=COLUMN_TITLES)
+
+
 def paper_frame(paper: Mapping[str, Mapping[str, float]] = PAPER_MAIN) -> pd.DataFrame:
     """One of the paper's tables (PAPER_MAIN or PAPER_GENERALIZATION) as a DataFrame like `main_frame`'s."""
     rows = {label(m): dict(v) for m, v in paper.items()}

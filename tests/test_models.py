@@ -191,6 +191,23 @@ def test_primitive_reaches_pivot_r_but_not_the_instruction_only_baselines():
     assert torch.allclose(pivot.action_logits(batch), pivot.action_logits(padded), atol=1e-5)
 
 
+@pytest.mark.parametrize("name", MODELS)
+def test_frame_level_channels_reach_the_state_token_only_when_asked(name):
+    """state_frame_channels = n: each frame's last n token channels (frame-level: the same in every token) join
+    its state in the state MLP, raw, so they change the state token; without the option they do not."""
+    torch.manual_seed(0)
+    for n in (0, 4):
+        model = make_model(name, SMALL.override(state_frame_channels=n), TOKEN_DIM, TEXT_DIM).eval()
+        batch = make_batch(model.cfg)
+        other = dict(batch, obs_tokens=batch["obs_tokens"].clone())
+        other["obs_tokens"][..., -4:] += 1.0
+        assert model.stem.state_mlp[0].in_features == model.cfg.history * (7 + n)
+        assert torch.allclose(model.stem.state(batch), model.stem.state(other)) == (n == 0), (name, n)
+        assert model.action_logits(batch).shape == (B, 7, model.cfg.bins)
+    with pytest.raises(ValueError, match="state_frame_channels"):
+        SMALL.override(state_frame_channels=TOKEN_DIM + 1000)
+
+
 def test_bad_batches_and_names_fail_with_clear_errors():
     model = make_model("pivot_r", SMALL, TOKEN_DIM, TEXT_DIM)
     batch = make_batch(model.cfg)

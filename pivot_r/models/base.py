@@ -39,7 +39,8 @@ class InputStem(nn.Module):
         self.patch_pos = nn.Parameter(torch.zeros(cfg.num_tokens, d))
         self.frame_pos = nn.Parameter(torch.zeros(cfg.history + 1, d))  # index h: the predicted future frame
         self.text_segment = nn.Parameter(torch.zeros(2, d))     # 0: primitive + target, 1: instruction
-        self.state_mlp = nn.Sequential(nn.Linear(cfg.history * cfg.state_dim, d), nn.GELU(), nn.Linear(d, d))
+        state_in = cfg.history * (cfg.state_dim + cfg.state_frame_channels)
+        self.state_mlp = nn.Sequential(nn.Linear(state_in, d), nn.GELU(), nn.Linear(d, d))
         # state statistics of the training set (set by Policy.fit_statistics; part of the checkpoint)
         self.register_buffer("state_mean", torch.zeros(cfg.state_dim))
         self.register_buffer("state_std", torch.ones(cfg.state_dim))
@@ -63,9 +64,13 @@ class InputStem(nn.Module):
             return x[:, P:], mask[:, P:].bool()
         return x, mask.bool()
 
-    def state(self, state: torch.Tensor) -> torch.Tensor:
-        """(B, h, 7) -> one token (B, 1, d): MLP(S_{t-h+1..t}) on standardised states."""
-        s = (state.float() - self.state_mean) / self.state_std
+    def state(self, batch: dict) -> torch.Tensor:
+        """One token (B, 1, d): MLP(S_{t-h+1..t}) on standardised states (B, h, 7); with `state_frame_channels`,
+        each frame's frame-level channels (read from its first token, raw) beside its state."""
+        s = (batch["state"].float() - self.state_mean) / self.state_std
+        n = self.cfg.state_frame_channels
+        if n:
+            s = torch.cat([s, batch["obs_tokens"][:, :, 0, -n:].float()], -1)
         return self.state_mlp(s.reshape(len(s), -1))[:, None]
 
 

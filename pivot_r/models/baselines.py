@@ -59,7 +59,7 @@ class RT1(Policy):
         x = x.view(B, cfg.history, cfg.num_tokens, -1)
         weights = self.token_learner(x).softmax(dim=2)                  # (B, h, 49, 8): where each token looks
         tokens = torch.einsum("bhnk,bhnd->bhkd", weights, x).reshape(B, cfg.history * self.learned_tokens, -1)
-        seq = torch.cat([tokens, self.stem.state(batch["state"]), self.action_queries[None].expand(B, -1, -1)], 1)
+        seq = torch.cat([tokens, self.stem.state(batch), self.action_queries[None].expand(B, -1, -1)], 1)
         for block in self.transformer:
             seq = block(seq)
         return self.head(self.norm(seq[:, -cfg.action_dim:]))
@@ -90,7 +90,7 @@ class BCZ(Policy):
             x = x + ffn(norm(x) * (1 + gamma) + beta)
         B = len(x)
         pooled = x.view(B, cfg.history, cfg.num_tokens, -1).mean(2).reshape(B, -1)  # (B, h * d)
-        z = torch.cat([pooled, self.stem.state(batch["state"])[:, 0]], 1)
+        z = torch.cat([pooled, self.stem.state(batch)[:, 0]], 1)
         return self.head(z).view(B, cfg.action_dim, cfg.bins)
 
 
@@ -131,7 +131,7 @@ class GR1(Policy):
         latents = (self.resampler_latents[None] + stem.frame_pos[:h, None]).repeat(B, 1, 1)  # (B * h, 9, d)
         for block in self.resampler:
             latents = block(latents, per_frame)
-        seq = torch.cat([text, latents.view(B, h * R, -1), stem.state(batch["state"]),
+        seq = torch.cat([text, latents.view(B, h * R, -1), stem.state(batch),
                          self.obs_queries[None].expand(B, -1, -1), self.action_queries[None].expand(B, -1, -1)], 1)
         mask = torch.cat([text_mask, text_mask.new_ones(B, seq.shape[1] - text.shape[1])], 1)
         for block in self.transformer:

@@ -40,6 +40,9 @@ class ModelConfig:
     state_dim: int = 7              # S = (x, y, z, roll, pitch, yaw, gripper opening)
     action_dim: int = 7             # A = (dx, dy, dz, droll, dpitch, dyaw, gripper command)
     primitive_tokens: int = 16      # text positions [0, 16) hold the primitive + target, the rest the instruction
+    state_frame_channels: int = 0   # > 0: the last N channels of the image tokens are frame-level (the same in all
+    #                                 49; SimCLIP's keypoint locations and in-view probabilities, N = 42), and join
+    #                                 S_{t-h+1..t} in the state MLP as they are: an ablation (README)
     use_primitive: bool | None = None  # primitive in the prompt? None: the model's own default (PIVOT-R yes,
     #                                    the baselines no, as in the paper where only PIVOT-R has a parser)
     scene_residual: bool = True     # F_M' = O_t + change: "nothing moves" is the starting guess, not zeros
@@ -81,6 +84,10 @@ class ModelConfig:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not low <= v <= high:
                 raise ValueError(f"ModelConfig.{name} must be a number in [{low}, {high}], not {v!r}")
+        if isinstance(self.state_frame_channels, bool) or not isinstance(self.state_frame_channels, int) or not (
+                0 <= self.state_frame_channels <= self.token_dim):
+            raise ValueError(f"ModelConfig.state_frame_channels must be an integer in [0, token_dim = {self.token_dim}], "
+                             f"not {self.state_frame_channels!r}")
         if self.use_primitive not in (None, True, False):
             raise ValueError(f"ModelConfig.use_primitive must be None, True or False, not {self.use_primitive!r}")
 

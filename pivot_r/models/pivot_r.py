@@ -84,7 +84,7 @@ class PIVOTR(Policy):
         context = torch.cat([self.stem.frames(waypoint_feature[:, None], first_frame=h, normalised=True),
                              frames[1]], 1)
         B = len(context)
-        x = torch.cat([self.stem.state(batch["state"]), self.action_queries[None].expand(B, -1, -1)], 1)
+        x = torch.cat([self.stem.state(batch), self.action_queries[None].expand(B, -1, -1)], 1)
         for block in self.action_module:
             x = block(x, context)
         return self.action_head(self.action_norm(x[:, 1:]))

@@ -48,6 +48,7 @@ class RunConfig:
     episodes_per_skill: dict[str, int] = field(default_factory=dict)
     noise: float = 0.0                # collect --noise: DART-style noise on the actions the expert executes
     encoder: str = "simclip"
+    model_overrides: tuple[str, ...] = ()  # train --set KEY=VALUE for every model (a variant's change of preset)
     pretrain_minutes: float = 30.0    # the whole run (collect ... tables) must fit 3 hours on 2 cores
     parser: str = "oracle"
     eval_episodes: int = 50           # per level (main table) and per variation and level (generalisation)
@@ -74,10 +75,11 @@ class RunConfig:
     def describe(self) -> str:
         """What this run changes from the main one (the fields that differ from their defaults)."""
         main = RunConfig(preset=self.preset)
-        changed = [f"{f.name} {getattr(self, f.name)}" for f in fields(self)
-                   if f.name not in NOT_RESULTS and getattr(self, f.name) != getattr(main, f.name)]
-        return (f"the main run with {', '.join(changed) or 'nothing changed'} (dataset {Path(self.dataset).name}); the same "
-                "encoder, preset, training budget and evaluation seeds otherwise")
+        changed = [f"{f.name} {getattr(self, f.name)}" for f in fields(self) if f.name not in NOT_RESULTS
+                   and f.name != "model_overrides" and getattr(self, f.name) != getattr(main, f.name)]
+        changed += [f"train --set {kv}" for kv in self.model_overrides]
+        return (f"the main run with {', '.join(changed) or 'nothing changed'}, on {Path(self.dataset).name}; "
+                "everything else (encoder, preset, training budget, evaluation seeds) as the main run")
 
     @property
     def checkpoints(self) -> Path:
@@ -123,7 +125,8 @@ def commands(cfg: RunConfig) -> dict[str, list[list[str]]]:
         trainer = [*py, "pivot_r.train", "--threads", str(cfg.workers)]
     for m in cfg.models:
         out["train"].append([*trainer, "--model", m, "--preset", cfg.preset, "--dataset", str(cfg.dataset),
-                             "--image-encoder", cfg.encoder, "--out", str(cfg.ckpt(m).parent), "--resume"])
+                             "--image-encoder", cfg.encoder, "--out", str(cfg.ckpt(m).parent), "--resume",
+                             *[a for kv in cfg.model_overrides for a in ("--set", kv)]])
     # every model's main-table run first, then the generalisation runs: a run cut short still has a main table
     for variation, levels in [("seen", ["1", "2", "3", "4"])] + [(v, ["2", "3", "4"]) for v in cfg.variations
                                                                  if v != "seen"]:
@@ -181,6 +184,8 @@ def main(argv=None) -> int:
                         "evaluations, and table data/results/ablation_<name>.json")
     p.add_argument("--noise", type=float, default=d.noise,
                    help="DART-style noise on the actions the expert executes while collecting (collect --noise)")
+    p.add_argument("--set", dest="model_overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="a preset field for every model's training (train --set), e.g. label_sigma=0.02")
     p.add_argument("--variations", nargs="+", default=list(d.variations), choices=VARIATIONS,
                    help="evaluation conditions (seen: the main table; the rest: the generalisation table)"),
     p.add_argument("--parser", default=d.parser, choices=["oracle", "grounded"])
@@ -197,10 +202,11 @@ def main(argv=None) -> int:
     if "seen" not in args.variations:
         p.error("--variations must include seen: the main table, and the generalisation table's levels 2-4 of it")
     try:
-        cfg = RunConfig(preset=args.preset, dataset=args.dataset, parser=args.parser,
+        cfg = RunConfig(preset=args.preset, dataset=args.dataset and args.dataset.resolve(), parser=args.parser,
                         pretrain_minutes=args.pretrain_minutes, eval_episodes=args.eval_episodes,
                         models=tuple(args.models), train_procs=args.train_procs, noise=args.noise,
-                        variations=tuple(v for v in VARIATIONS if v in args.variations), name=args.name)
+                        variations=tuple(v for v in VARIATIONS if v in args.variations), name=args.name,
+                        model_overrides=tuple(args.model_overrides))
     except ValueError as e:
         p.error(str(e))
     command = "python -m pivot_r.pipeline " + " ".join(sys.argv[1:] if argv is None else argv)

@@ -125,3 +125,15 @@ def test_a_variant_table_sits_beside_the_main_run_with_per_skill_counts(tmp_path
     assert table["models"]["pivot_r"]["mean"] == 60.0 and table["main_run"]["pivot_r"]["mean"] == 40.0
     assert table["per_skill"]["pivot_r"]["pick"] == [5, 28] and table["per_skill_main_run"]["pivot_r"]["pick"] == [0, 28]
     assert not (tmp_path / "main_table.json").exists()  # a variant never overwrites the main result
+
+
+def test_a_variant_can_change_the_preset_of_every_model(capsys):
+    assert pipeline.main(["--dry-run", "--name", "kp", "--dataset", "data/miniwave.hdf5",
+                          "--set", "state_frame_channels=42", "--set", "label_sigma=0.02"]) == 0
+    train = [line for line in capsys.readouterr().out.splitlines() if line.startswith("[pipeline] train:")]
+    assert len(train) == len(pipeline.MODELS)
+    assert all(line.endswith("--set state_frame_channels=42 --set label_sigma=0.02") for line in train)
+    from pathlib import Path
+    assert all(f"--dataset {Path('data/miniwave.hdf5').resolve()} " in line for line in train)  # made absolute
+    cfg = pipeline.RunConfig(name="kp", model_overrides=("state_frame_channels=42",))
+    assert "train --set state_frame_channels=42" in cfg.describe()

@@ -208,6 +208,26 @@ def test_frame_level_channels_reach_the_state_token_only_when_asked(name):
         SMALL.override(state_frame_channels=TOKEN_DIM + 1000)
 
 
+@pytest.mark.parametrize("name", MODELS)
+def test_token_channels_from_hides_the_first_channels_from_every_model(name):
+    """token_channels_from = k: the models read channels [k:] of each frozen token, for acting and for the scene
+    target, so changing channels [:k] changes nothing; predicted frames are as wide as what they read."""
+    torch.manual_seed(0)
+    model = make_model(name, SMALL.override(token_channels_from=16), TOKEN_DIM, TEXT_DIM).eval()
+    batch = make_batch(model.cfg)
+    other = {k: v.clone() for k, v in batch.items()}
+    other["obs_tokens"][..., :16] += 3.0
+    other["waypoint_tokens"][..., :16] -= 3.0
+    assert torch.equal(model.action_logits(batch), model.action_logits(other))
+    assert torch.equal(model(batch)["loss"], model(other)["loss"])
+    other["obs_tokens"][..., 16:] += torch.randn(other["obs_tokens"][..., 16:].shape)  # not a constant: layer norm
+    assert not torch.allclose(model.action_logits(batch), model.action_logits(other))
+    if name == "pivot_r":
+        assert model.predict_waypoint(batch).shape == (B, 49, TOKEN_DIM - 16)
+    with pytest.raises(ValueError, match="token_channels_from"):
+        SMALL.override(token_channels_from=SMALL.token_dim)
+
+
 def test_bad_batches_and_names_fail_with_clear_errors():
     model = make_model("pivot_r", SMALL, TOKEN_DIM, TEXT_DIM)
     batch = make_batch(model.cfg)

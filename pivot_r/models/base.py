@@ -27,6 +27,16 @@ def normalise_tokens(tokens: torch.Tensor) -> torch.Tensor:
     return F.layer_norm(tokens.float(), tokens.shape[-1:])
 
 
+def visible(tokens: torch.Tensor, cfg: ModelConfig) -> torch.Tensor:
+    """The channels of frozen tokens (..., token_dim) that the models read: all, or from token_channels_from on."""
+    return tokens[..., cfg.token_channels_from:] if cfg.token_channels_from else tokens
+
+
+def frozen(tokens: torch.Tensor, cfg: ModelConfig) -> torch.Tensor:
+    """Frozen tokens as the models see them: their visible channels, layer-normalised."""
+    return normalise_tokens(visible(tokens, cfg))
+
+
 class InputStem(nn.Module):
     """Projects frozen image and text tokens to width d and adds where (patch) and when (frame) they are."""
 
@@ -34,7 +44,7 @@ class InputStem(nn.Module):
         super().__init__()
         d = cfg.d_model
         self.cfg = cfg
-        self.image_proj = nn.Linear(cfg.token_dim, d)            # the paper: 768 -> 512
+        self.image_proj = nn.Linear(cfg.token_width, d)            # the paper: 768 -> 512
         self.text_proj = nn.Linear(cfg.text_dim, d)
         self.patch_pos = nn.Parameter(torch.zeros(cfg.num_tokens, d))
         self.frame_pos = nn.Parameter(torch.zeros(cfg.history + 1, d))  # index h: the predicted future frame
@@ -51,7 +61,7 @@ class InputStem(nn.Module):
     def frames(self, tokens: torch.Tensor, first_frame: int = 0, normalised: bool = False) -> torch.Tensor:
         """(B, n, 49, token_dim) frames at positions first_frame.. -> (B, n * 49, d)."""
         B, n, N, _ = tokens.shape
-        x = self.image_proj(tokens if normalised else normalise_tokens(tokens))
+        x = self.image_proj(tokens if normalised else frozen(tokens, self.cfg))
         x = x + self.patch_pos[None, None] + self.frame_pos[first_frame:first_frame + n][None, :, None]
         return x.reshape(B, n * N, -1)
 

@@ -22,7 +22,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from .base import Policy, check_batch, normalise_tokens, pooled_text
+from .base import Policy, check_batch, frozen, pooled_text, visible
 from .blocks import FeedForward, init_weights, stack
 from .config import ModelConfig
 from .pivot_r import scene_loss
@@ -112,7 +112,7 @@ class GR1(Policy):
                                  cfg.dropout, cross=False)
         self.decoder = stack(1, d, cfg.heads, cfg.ffn_hidden, cfg.dropout, cross=True)
         self.frame_norm = nn.LayerNorm(d)
-        self.frame_head = nn.Linear(d, cfg.token_dim)
+        self.frame_head = nn.Linear(d, cfg.token_width)
         self.action_norm = nn.LayerNorm(d)
         self.action_head = nn.Linear(d, cfg.bins)
         for m in (self.resampler, self.transformer, self.decoder, self.frame_norm, self.frame_head,
@@ -124,7 +124,7 @@ class GR1(Policy):
         cfg, stem = self.cfg, self.stem
         h, N, R = cfg.history, cfg.num_tokens, self.resampled_tokens
         text, text_mask = stem.prompt(batch["text_tokens"], batch["text_mask"], self.use_primitive)
-        frames = normalise_tokens(batch["obs_tokens"])
+        frames = frozen(batch["obs_tokens"], cfg)
         B = len(frames)
         # perceiver resampler: each frame's 49 tokens -> 9 (frame position added to the latents)
         per_frame = stem.frames(frames, normalised=True).view(B * h, N, -1)
@@ -159,6 +159,6 @@ class GR1(Policy):
     def forward(self, batch: dict) -> dict:
         check_batch(batch, self.cfg, training=True, waypoint=True)
         feature, logits = self._trunk(batch)
-        loss_scene = scene_loss(feature, batch["waypoint_tokens"])
+        loss_scene = scene_loss(feature, visible(batch["waypoint_tokens"], self.cfg))
         loss_act = self.action_loss(logits, batch["action"])
         return {"loss": self.cfg.scene_weight * loss_scene + loss_act, "loss_act": loss_act, "loss_scene": loss_scene}

@@ -40,6 +40,8 @@ class ModelConfig:
     state_dim: int = 7              # S = (x, y, z, roll, pitch, yaw, gripper opening)
     action_dim: int = 7             # A = (dx, dy, dz, droll, dpitch, dyaw, gripper command)
     primitive_tokens: int = 16      # text positions [0, 16) hold the primitive + target, the rest the instruction
+    token_channels_from: int = 0    # the models read channels [N:] of each frozen token: 256 leaves SimCLIP's
+    #                                 keypoint readout alone (84 channels) and hides its ViT features: an ablation
     state_frame_channels: int = 0   # > 0: the last N channels of the image tokens are frame-level (the same in all
     #                                 49; SimCLIP's keypoint locations and in-view probabilities, N = 42), and join
     #                                 S_{t-h+1..t} in the state MLP as they are: an ablation (README)
@@ -88,8 +90,17 @@ class ModelConfig:
                 0 <= self.state_frame_channels <= self.token_dim):
             raise ValueError(f"ModelConfig.state_frame_channels must be an integer in [0, token_dim = {self.token_dim}], "
                              f"not {self.state_frame_channels!r}")
+        if isinstance(self.token_channels_from, bool) or not isinstance(self.token_channels_from, int) or not (
+                0 <= self.token_channels_from < self.token_dim):
+            raise ValueError(f"ModelConfig.token_channels_from must be an integer in [0, token_dim = {self.token_dim}), "
+                             f"not {self.token_channels_from!r}")
         if self.use_primitive not in (None, True, False):
             raise ValueError(f"ModelConfig.use_primitive must be None, True or False, not {self.use_primitive!r}")
+
+    @property
+    def token_width(self) -> int:
+        """Channels of a frozen token that the models read."""
+        return self.token_dim - self.token_channels_from
 
     @property
     def ffn_hidden(self) -> int:

@@ -3,7 +3,7 @@
     P_t = (instruction, primitive + target) --text tokens--+
                                                            | cross-attention context
     O_{t-h+1..t} --image tokens (h x 49)-------------------+
-    O_t's 49 tokens --queries--> [SA, CA, FFN] x LS --> F_M'  (49 x token_dim)   L_scene = |F_M' - M_t|^2
+    O_t's 49 tokens --queries--> [SA, CA, FFN] x LS --> F_M'  (49 x token_width)   L_scene = |F_M' - M_t|^2
                                                             |
     [F_M' ; O_{t-h+1..t}] --cross-attention context---------+
     [MLP(S_{t-h+1..t}) ; 7 action queries] --> [SA, CA, FFN] x LA --> 7 x 256 logits   L_act = CE
@@ -25,7 +25,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from .base import Policy, check_batch, normalise_tokens
+from .base import Policy, check_batch, frozen, normalise_tokens, visible
 from .blocks import init_weights, stack
 from .config import ModelConfig
 
@@ -42,7 +42,7 @@ class PIVOTR(Policy):
         # scene prediction module Phi_sp
         self.scene_module = stack(cfg.scene_layers, d, cfg.heads, cfg.ffn_hidden, cfg.dropout, cross=True)
         self.scene_norm = nn.LayerNorm(d)
-        self.scene_head = nn.Linear(d, cfg.token_dim)
+        self.scene_head = nn.Linear(d, cfg.token_width)
         # action prediction module Phi_ap
         self.action_queries = nn.Parameter(torch.randn(cfg.action_dim, d) * 0.02)
         self.action_module = stack(cfg.action_layers, d, cfg.heads, cfg.ffn_hidden, cfg.dropout, cross=True)
@@ -56,11 +56,11 @@ class PIVOTR(Policy):
     def _frames(self, batch: dict) -> tuple[torch.Tensor, torch.Tensor]:
         """(normalised frozen tokens (B, h, 49, token_dim), their projected embeddings (B, h * 49, d));
         computed once per step and shared by both modules."""
-        frames = normalise_tokens(batch["obs_tokens"])
+        frames = frozen(batch["obs_tokens"], self.cfg)
         return frames, self.stem.frames(frames, normalised=True)
 
     def predict_waypoint(self, batch: dict, frames: tuple | None = None) -> torch.Tensor:
-        """F_M' (B, 49, token_dim), in the layer-normalised token space of the frames."""
+        """F_M' (B, 49, token_width), in the layer-normalised token space of the frames."""
         h, N = self.cfg.history, self.cfg.num_tokens
         tokens, embedded = self._frames(batch) if frames is None else frames
         text, text_mask = self.stem.prompt(batch["text_tokens"], batch["text_mask"], self.use_primitive)
@@ -94,7 +94,7 @@ class PIVOTR(Policy):
         check_batch(batch, self.cfg, training=True, waypoint=True)
         frames = self._frames(batch)
         feature = self.predict_waypoint(batch, frames)
-        loss_scene = scene_loss(feature, batch["waypoint_tokens"])
+        loss_scene = scene_loss(feature, visible(batch["waypoint_tokens"], self.cfg))
         loss_act = self.action_loss(self.action_logits(batch, feature, frames), batch["action"])
         return {"loss": self.cfg.scene_weight * loss_scene + loss_act, "loss_act": loss_act, "loss_scene": loss_scene}
 

@@ -15,7 +15,8 @@ the plan's first primitive; one that closes its fingers before reaching the obje
 there.
 
 The policy is given the simulator's current primitive (the `oracle` parser), as in the main table. Episodes use
-the evaluation's held-out seeds and phrasings (`pivot_r.evaluate.make_episode_jobs`).
+the evaluation's held-out seeds and phrasings (`pivot_r.evaluate.make_episode_jobs`); `--phrasing train` plays the
+same scenes with the training templates, to tell what the held-out wording changes.
 """
 from __future__ import annotations
 
@@ -61,11 +62,11 @@ def divergence(steps: list[dict], cfg: AgreementConfig = AgreementConfig()) -> i
     return None
 
 
-def follow(policy, env, job, cfg: AgreementConfig = AgreementConfig()) -> dict:
+def follow(policy, env, job, cfg: AgreementConfig = AgreementConfig(), phrasing: str = PHRASING) -> dict:
     """Roll `policy` out for one evaluation job and compare it with the expert at every state it reaches."""
     expert = ExpertPolicy()
     expert.attach(env)
-    obs, info = env.reset(seed=job.seed, options={"level": job.level, "skill": job.skill, "phrasing": PHRASING})
+    obs, info = env.reset(seed=job.seed, options={"level": job.level, "skill": job.skill, "phrasing": phrasing})
     policy.reset()
     expert.reset()
     steps, done = [], False
@@ -85,16 +86,17 @@ def follow(policy, env, job, cfg: AgreementConfig = AgreementConfig()) -> dict:
 
 
 def agreement(policy_factory: Callable, levels=(1,), skills=SKILLS, episodes: int = 8, seed: int = DEFAULT_SEED,
-              image_size: int = 224, control_hz: float = 10.0, cfg: AgreementConfig = AgreementConfig()) -> list[dict]:
+              image_size: int = 224, control_hz: float = 10.0, cfg: AgreementConfig = AgreementConfig(),
+              phrasing: str = PHRASING) -> list[dict]:
     """`follow` over the evaluation's jobs (`episodes` per level, skills round robin), in this process."""
     from .sim.env import MiniWaveEnv
 
-    env = MiniWaveEnv(image_size=image_size, control_hz=control_hz, phrasing=PHRASING)
+    env = MiniWaveEnv(image_size=image_size, control_hz=control_hz, phrasing=phrasing)
     policy = policy_factory()
     if getattr(policy, "privileged", False):
         policy.attach(env)  # a privileged policy reads the simulator, as in evaluate
     try:
-        return [follow(policy, env, job, cfg) for job in make_episode_jobs(levels, list(skills), episodes, seed)]
+        return [follow(policy, env, job, cfg, phrasing) for job in make_episode_jobs(levels, list(skills), episodes, seed)]
     finally:
         env.close()
 
@@ -133,6 +135,8 @@ def main(argv=None) -> int:
     p.add_argument("--skills", nargs="+", default=list(SKILLS), choices=SKILLS)
     p.add_argument("--episodes", type=int, default=8, help="per level, skills round robin")
     p.add_argument("--seed", type=int, default=DEFAULT_SEED)
+    p.add_argument("--phrasing", default=PHRASING, choices=["train", "test"],
+                   help="instruction templates (default: the held-out ones, as in evaluation)")
     p.add_argument("--out", type=Path, help="also write the records and the summary here (JSON)")
     args = p.parse_args(argv)
     if args.episodes < 1:
@@ -142,7 +146,7 @@ def main(argv=None) -> int:
     torch.set_num_threads(1)  # a small policy, one frame at a time (evaluate does the same)
     factory, kwargs, _ = checkpoint_policy(args.ckpt)
     records = agreement(factory, args.levels, args.skills, args.episodes, args.seed, kwargs["image_size"],
-                        kwargs["control_hz"])
+                        kwargs["control_hz"], phrasing=args.phrasing)
     summary = summarize(records)
     print(format_summary(summary))
     if args.out:

@@ -26,3 +26,11 @@ def test_the_expert_agrees_with_itself_and_zeros_do_not():
     summary = summarize(zeros)
     assert summary["pick"]["episodes"] == 1 and summary["pick"]["diverged"] == 1
     assert "pick" in format_summary(summary)
+
+
+def test_the_training_phrasing_plays_the_same_scenes_with_other_words():
+    test = agreement(ZeroPolicy, **SMALL)
+    train = agreement(ZeroPolicy, **SMALL, phrasing="train")
+    assert [r["seed"] for r in train] == [r["seed"] for r in test]
+    pick = [(a["instruction"], b["instruction"]) for a, b in zip(test, train) if a["skill"] == "pick"]
+    assert pick and all(a.startswith("grasp ") and not b.startswith("grasp ") for a, b in pick)  # level 1 templates

@@ -282,7 +282,7 @@ def test_ablation_frame_reads_the_committed_ablations_beside_the_main_run():
     tables = {p.stem.removeprefix("ablation_"): json.loads(p.read_text()) for p in paths}
     assert {"label_sigma", "more_demos"} <= set(tables)
     frame = vt.ablation_frame(tables)
-    assert frame.index.names == ["ablation", "model"] and len(frame) == 4 * len(tables)
+    assert frame.index.names == ["ablation", "model"] and len(frame) == sum(len(t["models"]) for t in tables.values())
     row = frame.loc[("more_demos", "PIVOT-R")]
     more = tables["more_demos"]
     assert row["Mean"] == more["models"]["pivot_r"]["mean"] and row["main run mean"] == more["main_run"]["pivot_r"]["mean"]

@@ -44,7 +44,7 @@ class InputStem(nn.Module):
         super().__init__()
         d = cfg.d_model
         self.cfg = cfg
-        self.image_proj = nn.Linear(cfg.token_width, d)            # the paper: 768 -> 512
+        self.image_proj = nn.Linear(cfg.token_width, d)          # the paper: 768 -> 512
         self.text_proj = nn.Linear(cfg.text_dim, d)
         self.patch_pos = nn.Parameter(torch.zeros(cfg.num_tokens, d))
         self.frame_pos = nn.Parameter(torch.zeros(cfg.history + 1, d))  # index h: the predicted future frame
@@ -59,7 +59,8 @@ class InputStem(nn.Module):
             nn.init.normal_(p, std=0.02)
 
     def frames(self, tokens: torch.Tensor, first_frame: int = 0, normalised: bool = False) -> torch.Tensor:
-        """(B, n, 49, token_dim) frames at positions first_frame.. -> (B, n * 49, d)."""
+        """(B, n, 49, token_dim) frames (token_width wide if `normalised`: `frozen` already applied) at positions
+        first_frame.. -> (B, n * 49, d)."""
         B, n, N, _ = tokens.shape
         x = self.image_proj(tokens if normalised else frozen(tokens, self.cfg))
         x = x + self.patch_pos[None, None] + self.frame_pos[first_frame:first_frame + n][None, :, None]

@@ -86,14 +86,11 @@ class ModelConfig:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not low <= v <= high:
                 raise ValueError(f"ModelConfig.{name} must be a number in [{low}, {high}], not {v!r}")
-        if isinstance(self.state_frame_channels, bool) or not isinstance(self.state_frame_channels, int) or not (
-                0 <= self.state_frame_channels <= self.token_dim):
-            raise ValueError(f"ModelConfig.state_frame_channels must be an integer in [0, token_dim = {self.token_dim}], "
-                             f"not {self.state_frame_channels!r}")
-        if isinstance(self.token_channels_from, bool) or not isinstance(self.token_channels_from, int) or not (
-                0 <= self.token_channels_from < self.token_dim):
-            raise ValueError(f"ModelConfig.token_channels_from must be an integer in [0, token_dim = {self.token_dim}), "
-                             f"not {self.token_channels_from!r}")
+        for name, high in (("state_frame_channels", self.token_dim), ("token_channels_from", self.token_dim - 1)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v <= high:
+                raise ValueError(f"ModelConfig.{name} must be an integer in [0, {high}] (token_dim {self.token_dim}), "
+                                 f"not {v!r}")
         if self.use_primitive not in (None, True, False):
             raise ValueError(f"ModelConfig.use_primitive must be None, True or False, not {self.use_primitive!r}")
 

@@ -54,7 +54,7 @@ class PIVOTR(Policy):
 
     # ---------------------------------------------------------------------------- scene module
     def _frames(self, batch: dict) -> tuple[torch.Tensor, torch.Tensor]:
-        """(normalised frozen tokens (B, h, 49, token_dim), their projected embeddings (B, h * 49, d));
+        """(frozen tokens as the models see them (B, h, 49, token_width), their embeddings (B, h * 49, d));
         computed once per step and shared by both modules."""
         frames = frozen(batch["obs_tokens"], self.cfg)
         return frames, self.stem.frames(frames, normalised=True)

@@ -714,6 +714,8 @@ def ablation_table(runs: Mapping[str, object], reference: Mapping[str, object], 
                    command: str) -> dict:
     """A variant of the main run beside it: the variant's main table, the reference run's success per level, and
     both runs' per-skill counts ([successes, episodes]), which say where a change of mean comes from."""
+    runs = {m: load_summary(run) for m, run in runs.items()}               # each results.json read once
+    reference = {m: load_summary(run) for m, run in reference.items()}
     table = main_table(runs, preset, command)
     base = main_table(reference, preset, "reference")
     if base["parser"] != table["parser"]:
@@ -721,8 +723,7 @@ def ablation_table(runs: Mapping[str, object], reference: Mapping[str, object], 
                          f"{base['parser']!r}")
 
     def per_skill(group):
-        return {m: {k: [v["successes"], v["episodes"]] for k, v in load_summary(run)["per_skill"].items()}
-                for m, run in group.items()}
+        return {m: {k: [v["successes"], v["episodes"]] for k, v in s["per_skill"].items()} for m, s in group.items()}
 
     success = [k for k in next(iter(base["models"].values())) if k.startswith("level_") or k == "mean"]
     return {"ablation": description, **table, "reference_datasets": base["training_datasets"],

@@ -187,7 +187,7 @@ def main(argv=None) -> int:
     p.add_argument("--set", dest="model_overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="a preset field for every model's training (train --set), e.g. label_sigma=0.02")
     p.add_argument("--variations", nargs="+", default=list(d.variations), choices=VARIATIONS,
-                   help="evaluation conditions (seen: the main table; the rest: the generalisation table)"),
+                   help="evaluation conditions (seen: the main table; the rest: the generalisation table)")
     p.add_argument("--parser", default=d.parser, choices=["oracle", "grounded"])
     p.add_argument("--pretrain-minutes", type=float, default=d.pretrain_minutes)
     p.add_argument("--eval-episodes", type=int, default=d.eval_episodes)
@@ -215,7 +215,7 @@ def main(argv=None) -> int:
         if stage not in args.stages:
             continue
         if stage == "tables":
-            tables = ([f"ablation_{cfg.name}.json"] if cfg.name else ["main_table.json", "generalization.json"])
+            tables = [f"ablation_{cfg.name}.json"] if cfg.name else ["main_table.json", "generalization.json"]
             print(f"[pipeline] tables: {', '.join(str(RESULTS_DIR / t) for t in tables)}", flush=True)
             if not args.dry_run:
                 write_tables(cfg, command)

@@ -12,7 +12,9 @@ What one run does
   Instructions use the held-out "test" phrasings (`--phrasing train` plays the training templates instead, to
   tell a policy's motor skill from its language generalisation; such a run cannot go into a table). A run
   refuses (ValueError, before anything starts) any episode whose seed the policy's training dataset holds: the
-  seeds of its demos, and every seed its collection attempted.
+  seeds of its demos, and every seed its collection attempted. `--training-seeds` does the opposite, a diagnostic
+  of fit rather than generalisation: it replays the training demos' own scenes (the collection's seed base, the
+  training phrasings), and the table builders refuse such a run.
 * Each step (the sync executor of DESIGN §11): the parser reads `Observation.from_env(obs, info, history)`
   and names the current primitive; its text goes to `policy.act(obs, instruction, primitive_text)`; the
   action goes to the env, which runs at the checkpoint's control rate. The policy's, the simulator's
@@ -95,6 +97,7 @@ class EvalConfig:
     image_size: int = 224             # the training dataset's (the CLI reads it from the dataset)
     phrasing: str = PHRASING          # "train": the training templates, a diagnostic (tables refuse it)
     replays: bool = False
+    training_seeds: bool = False      # the training demos' own scenes: a diagnostic of fit (tables refuse it)
 
     def __post_init__(self):
         from .vlm import PARSERS
@@ -123,7 +126,9 @@ class EvalConfig:
         """The log header: what makes two runs' episode results interchangeable."""
         return {"format": LOG_FORMAT, "policy": policy_id, "parser": self.parser, "variation": self.variation,
                 "seed": int(self.seed), "phrasing": self.phrasing, "control_hz": self.control_hz,
-                "image_size": int(self.image_size), "executor": "sync"}
+                "image_size": int(self.image_size), "executor": "sync",
+                # only when set, so the logs written before this field existed still resume
+                **({"training_seeds": True} if self.training_seeds else {})}
 
 
 @dataclass(frozen=True)
@@ -161,6 +166,7 @@ class TrainingData:
     image_size: int
     control_hz: float
     seeds: frozenset[int]   # every demo's seed, and every seed its collection attempted
+    collection_seed: int | None = None  # the seed base the collection ran with, when the file records it
 
 
 def training_data(path, content_id: str | None = None) -> TrainingData:
@@ -178,7 +184,8 @@ def training_data(path, content_id: str | None = None) -> TrainingData:
     # Failed demos are dropped from the file, but their scenes were still seen by the collector's seed
     # stream; a dataset that records its collection plan gives every seed it attempted.
     seeds |= planned_seeds(info.env_config)
-    return TrainingData(path, info.content_id, info.image_size, 1.0 / info.dt, frozenset(seeds))
+    return TrainingData(path, info.content_id, info.image_size, 1.0 / info.dt, frozenset(seeds),
+                        info.env_config.get("seed"))
 
 
 def refuse_training_seeds(jobs: list[EpisodeJob], data: TrainingData, base: int) -> None:
@@ -187,6 +194,14 @@ def refuse_training_seeds(jobs: list[EpisodeJob], data: TrainingData, base: int)
         example = ", ".join(str(j) for j in clash[:3])
         raise ValueError(f"--seed {base}: {len(clash)} of the {len(jobs)} evaluation episodes would use seeds that "
                          f"the training dataset {data.path} holds ({example}); choose another --seed")
+
+
+def require_training_seeds(jobs: list[EpisodeJob], data: TrainingData) -> None:
+    """For a --training-seeds run: every episode must replay a scene the training collection attempted."""
+    unseen = [j for j in jobs if j.seed not in data.seeds]
+    if unseen:
+        raise ValueError(f"--training-seeds: {len(unseen)} of the {len(jobs)} episodes are not scenes of the training "
+                         f"dataset {data.path} (first: {unseen[0]}); ask for fewer --episodes per level")
 
 
 # ---------------------------------------------------------------------------------------- checkpoints
@@ -585,7 +600,12 @@ def evaluate(policy_factory: Callable, out, config: EvalConfig | None = None, *,
     trained_on = None
     if dataset is not None:
         trained_on = training_data(dataset, dataset_content_id)
-        refuse_training_seeds(jobs, trained_on, cfg.seed)
+        if cfg.training_seeds:
+            require_training_seeds(jobs, trained_on)
+        else:
+            refuse_training_seeds(jobs, trained_on, cfg.seed)
+    elif cfg.training_seeds:
+        raise ValueError("training_seeds=True needs the policy's training dataset (dataset=)")
     if cfg.workers > 1:
         try:
             pickle.dumps(policy_factory)
@@ -640,6 +660,7 @@ def evaluate(policy_factory: Callable, out, config: EvalConfig | None = None, *,
             "variation": cfg.variation, "phrasing": cfg.phrasing, "executor": "sync", "seed": cfg.seed,
             "levels": list(cfg.levels), "skills": list(cfg.skills), "episodes_per_level": cfg.episodes,
             "control_hz": cfg.control_hz, "image_size": cfg.image_size, "workers": cfg.workers,
+            "training_seeds": cfg.training_seeds,
             "resumed_episodes": len(jobs) - len(todo), "seconds": round(time.time() - t0, 1),
             "training_dataset": ({"path": str(trained_on.path), "content_id": trained_on.content_id}
                                  if trained_on else None),
@@ -687,6 +708,9 @@ def _table_header(summaries) -> dict:
     trained = [s.get("command") or "a run" for s in summaries if s.get("phrasing", PHRASING) != PHRASING]
     if trained:
         raise ValueError(f"a table is of held-out phrasings; {trained[0]} used the training ones")
+    replayed = [s.get("command") or "a run" for s in summaries if s.get("training_seeds")]
+    if replayed:
+        raise ValueError(f"a table is of held-out scenes; {replayed[0]} replayed the training seeds")
     parsers = {(s["parser"]["name"], s["parser"]["privileged"]) for s in summaries}
     if len(parsers) != 1:
         raise ValueError(f"one table, one parser: these runs used {sorted(p for p, _ in parsers)}")
@@ -787,10 +811,13 @@ def _arg_parser() -> argparse.ArgumentParser:
     p.add_argument("--episodes", type=int, default=smoke_or(50, 2), help="episodes per level")
     p.add_argument("--parser", default="oracle", help=f"one of: {', '.join(PARSERS)} (oracle is privileged)")
     p.add_argument("--variation", default="seen", help=f"one of: {', '.join(VARIATIONS)}")
-    p.add_argument("--phrasing", default=PHRASING, choices=["test", "train"],
-                   help="instruction templates: the held-out test ones (default) or the training ones, to tell motor "
-                        "skill from language generalisation (not for tables)")
-    p.add_argument("--seed", type=int, default=DEFAULT_SEED, help="evaluation seed base (disjoint from training)")
+    p.add_argument("--phrasing", choices=["test", "train"],
+                   help="instruction templates: the held-out test ones (default; with --training-seeds the training "
+                        "ones) or the training ones, to tell motor skill from language generalisation (not for tables)")
+    p.add_argument("--seed", type=int, help=f"evaluation seed base (default {DEFAULT_SEED}, disjoint from training)")
+    p.add_argument("--training-seeds", action="store_true",
+                   help="replay the training demos' own scenes instead (the collection's seeds): does the policy fit "
+                        "what it was taught? A diagnostic; tables refuse it")
     p.add_argument("--workers", type=int, default=1, help="worker processes (capped at the episodes and the cores)")
     p.add_argument("--out", required=True, help="folder for episodes.jsonl, results.json and replays")
     p.add_argument("--replays", action="store_true", help="MeshCat HTML replays of one success and one failure")
@@ -826,6 +853,19 @@ def _resolve(args) -> tuple[Callable, dict, TrainingData | None]:
     return factory, kwargs, data
 
 
+def _seed_and_phrasing(args, data: TrainingData | None) -> tuple[int, str]:
+    """--seed and --phrasing, or with --training-seeds the training collection's seed base and its phrasings."""
+    if not args.training_seeds:
+        return (DEFAULT_SEED if args.seed is None else args.seed), (args.phrasing or PHRASING)
+    if data is None:
+        raise ValueError("--training-seeds replays a training dataset's scenes: give --ckpt (or --dataset)")
+    if args.seed is not None:
+        raise ValueError("--training-seeds takes the seed base from the training dataset; drop --seed")
+    if data.collection_seed is None:
+        raise ValueError(f"--training-seeds: {data.path} does not record the seed base it was collected with")
+    return int(data.collection_seed), (args.phrasing or "train")
+
+
 def main(argv=None) -> int:
     from .data import DatasetError
 
@@ -837,13 +877,17 @@ def main(argv=None) -> int:
         if Path(args.out).exists() and not Path(args.out).is_dir():
             raise ValueError(f"--out {args.out} is a file; name a folder")
         factory, kwargs, data = _resolve(args)
+        seed, phrasing = _seed_and_phrasing(args, data)
         config = EvalConfig(levels=tuple(args.levels), skills=tuple(skills), episodes=args.episodes,
-                            parser=args.parser, variation=args.variation, seed=args.seed, workers=args.workers,
+                            parser=args.parser, variation=args.variation, seed=seed, workers=args.workers,
                             control_hz=kwargs.pop("control_hz"), image_size=kwargs.pop("image_size"),
-                            phrasing=args.phrasing, replays=args.replays)
+                            phrasing=phrasing, replays=args.replays, training_seeds=args.training_seeds)
         if data is not None:  # checked here too, so a clash is a usage error (exit 2) before anything starts
-            refuse_training_seeds(make_episode_jobs(config.levels, config.skills, config.episodes, config.seed),
-                                  data, config.seed)
+            jobs = make_episode_jobs(config.levels, config.skills, config.episodes, config.seed)
+            if config.training_seeds:
+                require_training_seeds(jobs, data)
+            else:
+                refuse_training_seeds(jobs, data, config.seed)
         if args.ckpt:  # fail now, not in every worker, when the runtime policy is missing
             try:
                 import_module("pivot_r.policy")

@@ -224,6 +224,33 @@ def test_seeds_of_the_training_dataset_are_refused(small_dataset, tmp_path, caps
     assert "lacks control_hz, dataset" in capsys.readouterr().err
 
 
+def test_training_seeds_replay_the_demos_scenes_and_no_table_takes_them(small_dataset, expert_run, tmp_path, capsys):
+    """--training-seeds: a diagnostic of fit. The episodes are the demos' own scenes and instructions."""
+    import h5py
+
+    with h5py.File(small_dataset, "r") as f:
+        demos = {int(g.attrs["seed"]): g.attrs["instruction"].decode() for g in f["data"].values()}
+    out = tmp_path / "fit"
+    assert main(["--policy", "expert", "--dataset", str(small_dataset), "--training-seeds", "--levels", "1", "2",
+                 "--skills", "pick", "push_front", "--episodes", "2", "--out", str(out)]) == 0
+    replayed = episodes(out)
+    assert len(replayed) == 4 and {r["seed"] for r in replayed} <= training_data(small_dataset).seeds
+    kept = [r for r in replayed if r["seed"] in demos]
+    assert len(kept) >= 3 and all(r["instruction"] == demos[r["seed"]] for r in kept)  # the training phrasings
+    s = json.loads((out / RESULTS_NAME).read_text())
+    assert s["training_seeds"] and s["seed"] == 3 and s["phrasing"] == "train"
+    with pytest.raises(ValueError, match="replayed the training seeds"):
+        main_table({"expert": expert_run[1], "fit": {**s, "phrasing": "test"}}, preset="smoke", command="x")
+    capsys.readouterr()
+    for extra, message in ((["--seed", "3"], "drop --seed"), (["--episodes", "4"], "not scenes of the training")):
+        with pytest.raises(SystemExit) as exit_:
+            main(["--policy", "expert", "--dataset", str(small_dataset), "--training-seeds", "--levels", "1",
+                  "--skills", "pick", "push_front", "--out", str(tmp_path / "x"), *extra])
+        assert exit_.value.code == 2 and message in capsys.readouterr().err
+    with pytest.raises(ValueError, match="needs the policy's training dataset"):
+        evaluate(ExpertPolicy, tmp_path / "y", training_seeds=True, **SMALL)
+
+
 def test_a_log_of_another_run_is_refused(expert_run):
     out = expert_run[0]
     with pytest.raises(EvaluationError, match=r"different evaluation \(policy: log 'pivot_r.expert_policy"):

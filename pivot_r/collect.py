@@ -114,7 +114,7 @@ def check_out(out) -> Path:
 
 
 def check_arguments(levels, skills, episodes: int, variation: str, *, workers: int = 1, noise: float = 0.0,
-                    valid_fraction: float = 0.0, image_size: int = 224, control_hz: float = 10.0,
+                    noise_kind: str = "white", valid_fraction: float = 0.0, image_size: int = 224, control_hz: float = 10.0,
                     phrasing: str = "train", out=None, seed: int = 0, per_skill: dict[str, int] | None = None):
     """Raise ValueError, saying what is allowed, for any bad argument; return the checked levels and skills.
 
@@ -137,6 +137,10 @@ def check_arguments(levels, skills, episodes: int, variation: str, *, workers: i
         raise ValueError(f"--workers must be an integer >= 1, not {workers}")
     if _finite("--noise", noise) < 0:
         raise ValueError(f"--noise must be >= 0 (a standard deviation), not {noise}")
+    from .expert import NOISE_KINDS
+
+    if noise_kind not in NOISE_KINDS:
+        raise ValueError(f"--noise-kind must be one of: {', '.join(NOISE_KINDS)}; not {noise_kind!r}")
     if not 0.0 <= _finite("--valid-fraction", valid_fraction) < 1.0:
         raise ValueError(f"--valid-fraction must be in [0, 1), not {valid_fraction}")
     from .sim.env import EnvConfig
@@ -251,7 +255,7 @@ def _close_worker() -> None:
 def _run(job: Job):
     from .expert import ExpertConfig, record_demo
 
-    cfg = ExpertConfig(noise=_SETTINGS["noise"], seed=job.seed)
+    cfg = ExpertConfig(noise=_SETTINGS["noise"], noise_kind=_SETTINGS["noise_kind"], seed=job.seed)
     demo = record_demo(_ENV, job.seed, {"level": job.level, "skill": job.skill,
                                         "variation": _SETTINGS["variation"]}, cfg)
     return job, demo
@@ -282,7 +286,8 @@ def run_jobs(jobs: list[Job], settings: dict, workers: int):
 # ------------------------------------------------------------------------------------------ collecting
 def collect(levels, skills, episodes: int, seed: int, out: str | Path, workers: int = 1, image_size: int = 224,
             variation: str = "seen", phrasing: str = "train", noise: float = 0.0, valid_fraction: float = 0.1,
-            progress: bool = True, control_hz: float = 10.0, per_skill: dict[str, int] | None = None) -> dict:
+            progress: bool = True, control_hz: float = 10.0, per_skill: dict[str, int] | None = None,
+            noise_kind: str = "white") -> dict:
     """Collect and write the dataset; returns the summary (per skill / level attempted and kept).
 
     Raises ValueError for a bad argument (before starting anything) and CollectError when the run cannot
@@ -293,16 +298,16 @@ def collect(levels, skills, episodes: int, seed: int, out: str | Path, workers: 
     from .sim.env import EnvConfig
 
     levels, skills = check_arguments(levels, skills, episodes, variation, workers=workers, noise=noise,
-                                     valid_fraction=valid_fraction, image_size=image_size,
+                                     noise_kind=noise_kind, valid_fraction=valid_fraction, image_size=image_size,
                                      control_hz=control_hz, phrasing=phrasing, out=out, seed=seed,
                                      per_skill=per_skill)
     out = Path(out)
     jobs = make_jobs(levels, skills, episodes, seed, per_skill)
     workers = worker_count(workers, len(jobs))
-    settings = {"image_size": image_size, "phrasing": phrasing, "noise": noise, "variation": variation,
-                "control_hz": control_hz}
+    settings = {"image_size": image_size, "phrasing": phrasing, "noise": noise, "noise_kind": noise_kind,
+                "variation": variation, "control_hz": control_hz}
     env_config = {**asdict(EnvConfig(image_size=image_size, phrasing=phrasing, control_hz=control_hz)),
-                  "variation": variation, "noise": noise, "seed": seed, "levels": levels, "skills": skills,
+                  "variation": variation, "noise": noise, **({"noise_kind": noise_kind} if noise else {}), "seed": seed, "levels": levels, "skills": skills,
                   "episodes_per_task": episodes, **({"episodes_per_skill": dict(per_skill)} if per_skill else {})}
     stats = {"skill": defaultdict(lambda: [0, 0]), "level": defaultdict(lambda: [0, 0])}
     lengths = []
@@ -403,6 +408,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--phrasing", default="train", choices=("train", "test"),
                    help="instruction phrasings: the training templates or the held-out test ones")
     p.add_argument("--noise", type=float, default=0.0, help="std of action noise the expert executes (>= 0)")
+    p.add_argument("--noise-kind", default="white", choices=("white", "drift"),
+                   help="white: independent per step on the motion axes; drift: a slow bias on x, y while travelling "
+                        "to something (pivot_r.expert)")
     p.add_argument("--valid-fraction", type=float, default=0.1, help="share of demos in the valid mask, [0, 1)")
     p.add_argument("--summary-json", help="also write the summary here (e.g. data/results/expert_success.json)")
     return p
@@ -426,9 +434,9 @@ def main(argv=None) -> int:
     try:
         per_skill = parse_per_skill(args.episodes_per_skill)
         check_arguments(args.levels, skills, args.episodes_per_task, args.variation, workers=args.workers,
-                        noise=args.noise, valid_fraction=args.valid_fraction, image_size=args.image_size,
-                        control_hz=args.control_hz, phrasing=args.phrasing, out=args.out, seed=args.seed,
-                        per_skill=per_skill)
+                        noise=args.noise, noise_kind=args.noise_kind, valid_fraction=args.valid_fraction,
+                        image_size=args.image_size, control_hz=args.control_hz, phrasing=args.phrasing, out=args.out,
+                        seed=args.seed, per_skill=per_skill)
         if args.summary_json and (Path(args.summary_json).is_dir() or Path(args.summary_json).suffix != ".json"):
             raise ValueError(f"--summary-json must name a .json file, not {args.summary_json!r}")
     except ValueError as e:
@@ -440,7 +448,7 @@ def main(argv=None) -> int:
     try:
         summary = collect(args.levels, skills, args.episodes_per_task, args.seed, args.out, args.workers,
                           args.image_size, args.variation, args.phrasing, args.noise, args.valid_fraction,
-                          control_hz=args.control_hz, per_skill=per_skill)
+                          control_hz=args.control_hz, per_skill=per_skill, noise_kind=args.noise_kind)
     except BaseException as e:  # collect() has cleaned up (no file, no worker) whatever ended it
         if _INTERRUPTED or isinstance(e, KeyboardInterrupt):
             print("interrupted: no dataset was written", file=sys.stderr)

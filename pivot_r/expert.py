@@ -10,9 +10,17 @@ Motions: the env's target pose closes the distance to the goal at a rate `approa
 after one second), capped at the env's top speed, so motions start at full speed and decelerate smoothly.
 Every gain, speed, tolerance and time-out is in seconds and metres, turned into per-step values with the
 env's `dt`, so a demo at 30 Hz takes the same time as at 10 Hz. A primitive ends when its completion check
-(`pivot_r.sim.progress`, the same check the env reports progress with) holds, or when its motion is done. Optional Gaussian noise
-is added to the executed action (the recorded label stays the clean expert action, DART-style), which
-shows the policy how to recover from small deviations.
+(`pivot_r.sim.progress`, the same check the env reports progress with) holds, or when its motion is done.
+
+Optional noise is added to the executed action while the recorded label stays the clean expert action
+(DART-style), which shows the policy how to recover from deviations. Two kinds:
+    white   independent Gaussian noise on the six motion axes at every step.
+    drift   a slowly varying bias on the table-plane axes (x, y; an Ornstein-Uhlenbeck process with correlation
+            time `drift_time`), only while the hand travels to something ("close to"). A trained policy's typical
+            error is of this kind: a few degrees off the expert's heading, held for a whole crossing, which leaves
+            the hand centimetres from the object. The labels then show how to steer back, and since the bias
+            moves the hand (which the policy sees) rather than jittering the hidden commanded pose step by step,
+            they stay a smooth function of what the policy observes.
 """
 from __future__ import annotations
 
@@ -26,6 +34,7 @@ from .sim import grasp, ik, objects as objs, progress, scene, skills
 from .sim.env import MiniWaveEnv
 
 OPEN, CLOSED = -1.0, 1.0
+NOISE_KINDS = ("white", "drift")
 
 
 @dataclass(frozen=True)
@@ -34,7 +43,9 @@ class ExpertConfig:
     min_speed: float = 0.04      # m/s: the last approach does not crawl
     pos_tol: float = 0.006       # metres between goal and measured grip site
     rot_tol: float = 0.06        # radians
-    noise: float = 0.0           # std of Gaussian noise on executed actions (0 = clean demos)
+    noise: float = 0.0           # std of the noise on executed actions, in action units (0 = clean demos)
+    noise_kind: str = "white"    # one of NOISE_KINDS (module docstring)
+    drift_time: float = 1.0      # seconds: correlation time of "drift" noise
     seed: int = 0                # noise generator seed
     lift: float = 0.14           # pick: lift the object this far (success needs 10 cm)
     clearance: float = 0.035     # metres above the tallest object when moving across the table
@@ -45,6 +56,10 @@ class ExpertConfig:
     def __post_init__(self):
         if not (np.isfinite(self.noise) and self.noise >= 0):
             raise ValueError(f"ExpertConfig.noise must be finite and >= 0, not {self.noise!r}")
+        if self.noise_kind not in NOISE_KINDS:
+            raise ValueError(f"ExpertConfig.noise_kind {self.noise_kind!r} is not one of: {', '.join(NOISE_KINDS)}")
+        if not (np.isfinite(self.drift_time) and self.drift_time > 0):
+            raise ValueError(f"ExpertConfig.drift_time must be > 0 seconds, not {self.drift_time!r}")
 
 
 class Expert:
@@ -58,6 +73,10 @@ class Expert:
         self.index = 0
         self._gen = self._controller(self.plan[0])
         self.done = False
+        # drift starts from its stationary distribution; white noise draws nothing here, so its stream (and the
+        # data collected with it) is what it was before drift existed
+        drifting = self.cfg.noise_kind == "drift" and self.cfg.noise > 0
+        self._drift = self.rng.normal(0.0, self.cfg.noise, 2) if drifting else np.zeros(2)
 
     def act(self) -> tuple[np.ndarray, int]:
         """(clean action, primitive index) for the current step. After the plan, the expert holds still."""
@@ -74,11 +93,18 @@ class Expert:
                     self._gen = self._controller(self.plan[self.index])
         return self._hold(self.env.gripper_cmd), len(self.plan) - 1
 
-    def noisy(self, action: np.ndarray) -> np.ndarray:
+    def noisy(self, action: np.ndarray, index: int) -> np.ndarray:
+        """The action to execute for the clean `action` of primitive `index` (itself when noise is off)."""
         if self.cfg.noise <= 0:
             return action
         a = action.copy()
-        a[:6] += self.rng.normal(0.0, self.cfg.noise, 6)
+        if self.cfg.noise_kind == "white":
+            a[:6] += self.rng.normal(0.0, self.cfg.noise, 6)
+        else:
+            keep = np.exp(-self.env.dt / self.cfg.drift_time)  # the same drift in seconds at any control rate
+            self._drift = keep * self._drift + np.sqrt(1.0 - keep ** 2) * self.rng.normal(0.0, self.cfg.noise, 2)
+            if self.plan[index].name == "close to":
+                a[:2] += self._drift
         return np.clip(a, -1.0, 1.0)
 
     # ------------------------------------------------------------------------------ motion helpers
@@ -329,7 +355,7 @@ def record_demo(env: MiniWaveEnv, seed: int, options: dict, cfg: ExpertConfig = 
     terminated = truncated = False
     while not (terminated or truncated):
         action, index = expert.act()
-        obs, _, terminated, truncated, info = env.step(expert.noisy(action))
+        obs, _, terminated, truncated, info = env.step(expert.noisy(action, index))
         actions.append(action.astype(np.float32))
         labels.append(index)
         rgb.append(obs["rgb"])

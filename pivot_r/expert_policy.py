@@ -47,8 +47,8 @@ class ExpertPolicy:
         if self.expert is None:
             raise RuntimeError("call reset() at the start of every episode, before act()")
         t0 = time.perf_counter()
-        action, _ = self.expert.act()
-        action = self.expert.noisy(action)  # no noise unless the config asks for it, as when collecting
+        action, index = self.expert.act()
+        action = self.expert.noisy(action, index)  # no noise unless the config asks for it, as when collecting
         self.timings["step"].append(1000 * (time.perf_counter() - t0))
         return np.asarray(action, np.float32)
 

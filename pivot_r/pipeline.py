@@ -47,6 +47,7 @@ class RunConfig:
     # object-relative skills lowered every model's mean at this budget (README, "More demonstrations")
     episodes_per_skill: dict[str, int] = field(default_factory=dict)
     noise: float = 0.0                # collect --noise: DART-style noise on the actions the expert executes
+    noise_kind: str = "white"         # collect --noise-kind: white or drift (pivot_r.expert)
     encoder: str = "simclip"
     model_overrides: tuple[str, ...] = ()  # train --set KEY=VALUE for every model (a variant's change of preset)
     pretrain_minutes: float = 30.0    # the whole run (collect ... tables) must fit 3 hours on 2 cores
@@ -106,7 +107,8 @@ def commands(cfg: RunConfig) -> dict[str, list[list[str]]]:
         out["collect"].append([*py, "pivot_r.collect", "--levels", "1", "2", "3", "4", "--skills", "all",
                                "--episodes-per-task", str(cfg.episodes_per_task),
                                *(["--episodes-per-skill", *per_skill] if per_skill else []),
-                               *(["--noise", f"{cfg.noise:g}"] if cfg.noise else []), "--seed", "0",
+                               *(["--noise", f"{cfg.noise:g}", "--noise-kind", cfg.noise_kind] if cfg.noise else []),
+                               "--seed", "0",
                                "--workers", str(cfg.workers), "--image-size", "224", "--out", str(cfg.dataset)])
     if cfg.encoder == "simclip":
         out["pretrain"].append([*py, "pivot_r.encoders.pretrain", "--minutes", f"{cfg.pretrain_minutes:g}",
@@ -184,6 +186,9 @@ def main(argv=None) -> int:
                         "evaluations, and table data/results/ablation_<name>.json")
     p.add_argument("--noise", type=float, default=d.noise,
                    help="DART-style noise on the actions the expert executes while collecting (collect --noise)")
+    p.add_argument("--noise-kind", default=d.noise_kind, choices=["white", "drift"],
+                   help="collect --noise-kind: white (every step, every motion axis) or drift (a slow x, y bias "
+                        "while travelling to something)")
     p.add_argument("--set", dest="model_overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="a preset field for every model's training (train --set), e.g. label_sigma=0.02")
     p.add_argument("--variations", nargs="+", default=list(d.variations), choices=VARIATIONS,
@@ -205,6 +210,7 @@ def main(argv=None) -> int:
         cfg = RunConfig(preset=args.preset, dataset=args.dataset and args.dataset.resolve(), parser=args.parser,
                         pretrain_minutes=args.pretrain_minutes, eval_episodes=args.eval_episodes,
                         models=tuple(args.models), train_procs=args.train_procs, noise=args.noise,
+                        noise_kind=args.noise_kind,
                         variations=tuple(v for v in VARIATIONS if v in args.variations), name=args.name,
                         model_overrides=tuple(args.model_overrides))
     except ValueError as e:

@@ -92,7 +92,10 @@ def test_a_named_variant_keeps_its_own_files_and_passes_its_change_to_collect(tm
     assert cfg.eval_dir("rt1", "seen").parts[-3:] == ("cpu-noise03", "rt1-oracle", "seen")
     assert "noise 0.3" in cfg.describe() and "miniwave-noise03.hdf5" in cfg.describe()
     [collect] = pipeline.commands(pipeline.RunConfig(dataset=tmp_path / "new.hdf5", noise=0.3))["collect"]
-    assert collect[collect.index("--noise") + 1] == "0.3"
+    assert collect[collect.index("--noise") + 1] == "0.3" and collect[collect.index("--noise-kind") + 1] == "white"
+    drift = pipeline.RunConfig(dataset=tmp_path / "new.hdf5", noise=0.2, noise_kind="drift")
+    [collect] = pipeline.commands(drift)["collect"]
+    assert collect[collect.index("--noise-kind") + 1] == "drift" and "noise_kind drift" in drift.describe()
     [collect] = pipeline.commands(pipeline.RunConfig(dataset=tmp_path / "new.hdf5"))["collect"]
     assert "--noise" not in collect  # the main run collects without noise
     with pytest.raises(ValueError, match="run name"):

@@ -67,6 +67,51 @@ def test_noise_injection_is_seeded_and_recovered_from(fast_env):
     assert np.array_equal(noisy.state, again.state), "noise is seeded"
 
 
+def _executed(env, cfg: ExpertConfig, seed: int = 4, skill: str = "pick"):
+    """(clean labels, executed actions, primitive names) of one expert episode."""
+    from pivot_r.expert import Expert
+
+    env.reset(seed=seed, options={"skill": skill, "level": 1})
+    expert = Expert(env, cfg)
+    expert.reset()
+    clean, executed, names = [], [], []
+    for _ in range(env.cfg.step_limit(skill)):
+        action, index = expert.act()
+        a = expert.noisy(action, index)
+        clean.append(action), executed.append(a), names.append(expert.plan[index].name)
+        *_, terminated, truncated, _ = env.step(a)
+        if terminated or truncated:
+            break
+    return np.array(clean), np.array(executed), names
+
+
+def test_drift_noise_is_a_slow_xy_bias_while_travelling(fast_env):
+    clean, executed, names = _executed(fast_env, ExpertConfig(noise=0.2, noise_kind="drift", seed=1))
+    travel = np.array([n == "close to" for n in names])
+    assert travel.sum() > 5 and (~travel).sum() > 5
+    diff = executed - clean
+    assert np.array_equal(diff[~travel], np.zeros_like(diff[~travel])), "no noise outside 'close to'"
+    assert np.array_equal(diff[:, 2:], np.zeros_like(diff[:, 2:])), "only x and y are perturbed"
+    unclipped = travel & np.all(np.abs(executed[:, :2]) < 1, axis=1)
+    steps = np.flatnonzero(unclipped)
+    pairs = steps[np.isin(steps + 1, steps)]
+    x, y = diff[pairs, :2].ravel(), diff[pairs + 1, :2].ravel()
+    assert np.corrcoef(x, y)[0, 1] > 0.7, "consecutive steps share their bias (white noise: about 0)"
+    again = _executed(fast_env, ExpertConfig(noise=0.2, noise_kind="drift", seed=1))[1]
+    assert np.array_equal(executed, again), "drift noise is seeded"
+    with pytest.raises(ValueError, match="noise_kind"):
+        ExpertConfig(noise=0.2, noise_kind="pink")
+    with pytest.raises(ValueError, match="drift_time"):
+        ExpertConfig(noise=0.2, noise_kind="drift", drift_time=0.0)
+
+
+def test_drift_noise_demos_succeed(fast_env):
+    for skill in ("pick", "push_front", "open_door"):
+        demo = record_demo(fast_env, seed=6, options={"skill": skill, "level": 1},
+                           cfg=ExpertConfig(noise=0.2, noise_kind="drift", seed=2))
+        assert demo.success, f"{skill}: the expert steers back from its drift"
+
+
 # ------------------------------------------------------------------------------------------------------------
 # Each success threshold pushed to its edge, on a measurement taken from a real scene: moving a threshold
 # (dropping place's upright check, knocking over at 30 degrees, "near" at 30 cm) fails one of these.

@@ -201,8 +201,8 @@ def _expert_motion(env, cfg: BankConfig, seed: int):
     expert = Expert(env, ExpertConfig(noise=cfg.expert_noise, seed=seed % 2**31))
     expert.reset()
     for _ in range(env.cfg.step_limit(env.task.skill)):
-        action, _ = expert.act()
-        yield expert.noisy(action)
+        action, index = expert.act()
+        yield expert.noisy(action, index)
         if expert.done:
             return
 

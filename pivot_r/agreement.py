@@ -8,6 +8,11 @@ asks the scripted expert (privileged: it reads the simulator) what it would do t
 would. Per step it compares the translation's direction (cosine of the xyz parts), its size (mean |policy -
 expert| over xyz) and the gripper command (open or closed), and marks where the primitive plan stood.
 
+Small angles matter: a heading 8 degrees off (cosine 0.99) held over an 18-step crossing at 2 cm a step leaves the
+hand 5 cm from where the expert would put it, more than the grasp allows. So the summary also gives the median
+heading error, in degrees, over the first primitive's comparable steps before the divergence: how well the policy
+aims while it still tracks the expert on the travel to the first object.
+
 An episode's `diverged_at` is the first step of the first run of `run` steps whose cosine is below
 `min_cos` (steps where the expert barely moves are skipped: a direction is undefined there). A policy that
 tracks the expert while it crosses the table and loses it on the final approach shows a late divergence during
@@ -110,20 +115,26 @@ def summarize(records: list[dict]) -> dict:
         at = [r["diverged_at"] for r in rs if r["diverged_at"] is not None]
         before = [s["cos_xyz"] >= 0.5 for r in rs for s in r["per_step"][:r["diverged_at"] or r["steps"]]
                   if s["cos_xyz"] is not None]
+        first = [s["cos_xyz"] for r in rs for s in r["per_step"][:r["diverged_at"] or r["steps"]]
+                 if s["primitive"] == 0 and s["cos_xyz"] is not None]
+        heading = np.degrees(np.arccos(np.clip(first, -1.0, 1.0))) if first else None
         out[skill] = {"episodes": len(rs), "successes": sum(r["success"] for r in rs), "diverged": len(at),
                       "median_diverged_at": float(np.median(at)) if at else None,
                       "agree_before_divergence": round(float(np.mean(before)), 3) if before else None,
+                      "first_primitive_heading_deg": None if heading is None else round(float(np.median(heading)), 1),
                       "gripper_agreement": round(float(np.mean([r["gripper_agreement"] for r in rs])), 3)}
     return out
 
 
 def format_summary(summary: dict) -> str:
-    lines = [f"{'skill':12s} {'success':>8s} {'diverged':>9s} {'at step':>8s} {'agree before':>13s} {'gripper':>8s}"]
+    lines = [f"{'skill':12s} {'success':>8s} {'diverged':>9s} {'at step':>8s} {'agree before':>13s} {'gripper':>8s} "
+             f"{'heading error':>14s}"]
     for skill, s in summary.items():
         at = "-" if s["median_diverged_at"] is None else f"{s['median_diverged_at']:.0f}"
         before = "-" if s["agree_before_divergence"] is None else f"{100 * s['agree_before_divergence']:.0f}%"
+        heading = "-" if s["first_primitive_heading_deg"] is None else f"{s['first_primitive_heading_deg']:.1f} deg"
         lines.append(f"{skill:12s} {s['successes']:>3d}/{s['episodes']:<4d} {s['diverged']:>4d}/{s['episodes']:<4d} "
-                     f"{at:>8s} {before:>13s} {100 * s['gripper_agreement']:>7.0f}%")
+                     f"{at:>8s} {before:>13s} {100 * s['gripper_agreement']:>7.0f}% {heading:>14s}")
     return "\n".join(lines)
 
 

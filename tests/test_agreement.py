@@ -25,6 +25,8 @@ def test_the_expert_agrees_with_itself_and_zeros_do_not():
     assert [r["seed"] for r in zeros] == [r["seed"] for r in expert]   # the same held-out episodes
     summary = summarize(zeros)
     assert summary["pick"]["episodes"] == 1 and summary["pick"]["diverged"] == 1
+    assert summarize(expert)["pick"]["first_primitive_heading_deg"] < 1.0   # the expert heads where it would
+    assert all(s["first_primitive_heading_deg"] in (None, 90.0) for s in summary.values())  # zeros: cosine 0
     assert "pick" in format_summary(summary)
 
 

@@ -1,0 +1,119 @@
+"""Which inputs does a trained policy use? Its validation action error when one input is frozen or swapped.
+
+    python -m pivot_r.sensitivity --ckpt data/checkpoints/cpu/pivot_r/last.pt --batches 10
+
+Teacher-forced, on the held-out demos of the checkpoint's own dataset and feature cache (the samples `train`'s
+validation uses). Each condition changes one input of every sample and keeps the rest:
+
+    real            the samples as they are
+    state_static    the states S_{t-h+1..t} replaced by h copies of S_t: no velocity to read the last action off
+    frames_static   the frames likewise, h copies of O_t
+    other_scene     every frame taken from another sample of the batch (the batch rolled by one)
+    other_state     the states of another sample
+    other_prompt    the instruction and primitive of another sample
+
+A policy that leans on an input loses accuracy without it. With one frame of history (`--set history=1`) the
+static conditions are the real samples, so they must score the same.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import torch
+
+CONDITIONS = ("real", "state_static", "frames_static", "other_scene", "other_state", "other_prompt")
+
+
+def perturb(batch: dict, condition: str) -> dict:
+    """A copy of `batch` with one input changed (module docstring)."""
+    if condition not in CONDITIONS:
+        raise ValueError(f"unknown condition {condition!r}; choose one of: {', '.join(CONDITIONS)}")
+    b = dict(batch)
+    other = torch.roll(torch.arange(len(b["state"])), 1)
+    if condition == "state_static":
+        b["state"] = b["state"][:, -1:].expand_as(b["state"]).clone()
+    elif condition == "frames_static":
+        b["obs_tokens"] = b["obs_tokens"][:, -1:].expand_as(b["obs_tokens"]).clone()
+    elif condition == "other_scene":
+        b["obs_tokens"] = b["obs_tokens"][other]
+    elif condition == "other_state":
+        b["state"] = b["state"][other]
+    elif condition == "other_prompt":
+        b["text_tokens"], b["text_mask"] = b["text_tokens"][other], b["text_mask"][other]
+    return b
+
+
+def sensitivity(ckpt, batches: int = 10, batch_size: int = 64, seed: int = 0, cache=None) -> dict:
+    """{condition: {"xyz": e, "rotation": e, "gripper": e, "all": e}}: mean |predicted - demonstrated action| over
+    the same `batches` x `batch_size` held-out samples (fewer if the split holds fewer)."""
+    from .dataset import WaypointDataset
+    from .encoders.cache import open_cache
+    from .models.prompt import PromptEncoder
+    from .policy import PolicyRunner
+    from .train import collate, load_checkpoint
+
+    runner = PolicyRunner.from_checkpoint(ckpt)
+    facts = load_checkpoint(ckpt)
+    model = runner.model.eval()
+    dataset = Path(facts["dataset"]["path"])
+    frames = open_cache(dataset, runner.image_encoder, cache, progress=False)
+    valid = WaypointDataset(dataset, facts["waypoints"], model.cfg.history, "valid", frames)
+    if valid.content_id != facts["dataset"]["content_id"]:
+        raise ValueError(f"{dataset} is not the dataset {ckpt} was trained on (content_id {valid.content_id}, "
+                         f"the checkpoint's {facts['dataset']['content_id']})")
+    prompts = PromptEncoder(runner.text_encoder, model.cfg.primitive_tokens)
+    order = torch.randperm(len(valid), generator=torch.Generator().manual_seed(seed))[:batches * batch_size].tolist()
+    errors: dict[str, list[torch.Tensor]] = {c: [] for c in CONDITIONS}
+    with torch.no_grad():
+        for i in range(0, len(order), batch_size):
+            batch = collate([valid[j] for j in order[i:i + batch_size]], prompts)
+            for condition in CONDITIONS:
+                b = perturb(batch, condition)
+                errors[condition].append((model.act(b) - b["action"].clamp(-1, 1)).abs())
+    out = {}
+    for condition, parts in errors.items():
+        e = torch.cat(parts).mean(0).double()
+        out[condition] = {"xyz": round(float(e[:3].mean()), 4), "rotation": round(float(e[3:6].mean()), 4),
+                          "gripper": round(float(e[6]), 4), "all": round(float(e.mean()), 4)}
+    return out
+
+
+def format_table(result: dict) -> str:
+    lines = [f"{'condition':14s} {'xyz':>7s} {'rotation':>9s} {'gripper':>8s} {'all':>7s}   mean |action error|"]
+    for condition, e in result.items():
+        lines.append(f"{condition:14s} {e['xyz']:7.4f} {e['rotation']:9.4f} {e['gripper']:8.4f} {e['all']:7.4f}")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m pivot_r.sensitivity", description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter,
+                                epilog=__doc__.split("\n\n", 1)[1])
+    p.add_argument("--ckpt", required=True, help="a training checkpoint (data/checkpoints/<run>/last.pt)")
+    p.add_argument("--batches", type=int, default=10, help="batches of held-out samples")
+    p.add_argument("--batch-size", type=int, default=64)
+    p.add_argument("--seed", type=int, default=0, help="which held-out samples")
+    p.add_argument("--cache", help="the feature cache (default: the one next to the dataset)")
+    p.add_argument("--out", type=Path, help="also write the result here (JSON)")
+    args = p.parse_args(argv)
+    if args.batches < 1 or args.batch_size < 2:
+        p.error("--batches must be >= 1 and --batch-size >= 2 (other_* conditions swap within a batch)")
+    torch.set_num_threads(1)
+    try:
+        result = sensitivity(args.ckpt, args.batches, args.batch_size, args.seed, args.cache)
+    except (ValueError, FileNotFoundError) as e:
+        p.error(str(e))
+    print(format_table(result))
+    if args.out:
+        command = "python -m pivot_r.sensitivity " + " ".join(sys.argv[1:] if argv is None else argv)
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(json.dumps({"command": command, "conditions": result}, indent=1) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,51 @@
+"""Input sensitivity (`pivot_r.sensitivity`) of smoke policies trained on real demos and their feature cache."""
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from pivot_r import sensitivity as sens
+
+ENCODER = "simclip:random"
+
+
+@pytest.fixture(scope="module")
+def checkpoints(pick_cache, tmp_path_factory):
+    """PIVOT-R trained a few smoke steps with three frames of history and with one."""
+    from pivot_r import train as tr
+
+    root = tmp_path_factory.mktemp("sensitivity")
+    out = {}
+    for history in (3, 1):
+        out[history] = root / f"h{history}"
+        assert tr.main(["--model", "pivot_r", "--preset", "smoke", "--dataset", str(pick_cache["dataset"]),
+                        "--cache", str(pick_cache["cache"]), "--image-encoder", ENCODER, "--out", str(out[history]),
+                        "--steps", "4", "--threads", "1", "--set", f"history={history}"]) == 0
+    return {h: p / "last.pt" for h, p in out.items()}
+
+
+def test_each_condition_changes_its_input_only(checkpoints, pick_cache):
+    result = sens.sensitivity(checkpoints[3], batches=1, batch_size=16, cache=pick_cache["cache"])
+    assert list(result) == list(sens.CONDITIONS)
+    real = result["real"]
+    assert all(0 <= v < 2 for v in real.values())
+    assert result["other_scene"] != real and result["other_state"] != real  # (one valid demo: its prompts are alike)
+    # one frame of history: freezing the history changes nothing, so the error is the real one exactly
+    single = sens.sensitivity(checkpoints[1], batches=1, batch_size=16, cache=pick_cache["cache"])
+    assert single["state_static"] == single["real"] and single["frames_static"] == single["real"]
+    with pytest.raises(ValueError, match="unknown condition"):
+        sens.perturb({}, "no_text")
+
+
+def test_command_line_prints_and_writes_the_table(checkpoints, pick_cache, tmp_path, capsys):
+    out = tmp_path / "s.json"
+    assert sens.main(["--ckpt", str(checkpoints[1]), "--batches", "1", "--batch-size", "8", "--cache",
+                      str(pick_cache["cache"]), "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "state_static" in printed and "mean |action error|" in printed
+    written = json.loads(out.read_text())
+    assert written["command"].startswith("python -m pivot_r.sensitivity") and set(written["conditions"]) == set(sens.CONDITIONS)
+    with pytest.raises(SystemExit) as exit_:
+        sens.main(["--ckpt", str(checkpoints[1]), "--batches", "0"])
+    assert exit_.value.code == 2

@@ -325,6 +325,10 @@ def test_probe_command_writes_the_issue_format(tmp_path):
     assert 0 < r["target_cm"] < 100 and 0 < r["gripper_cm"] < 100
     details = json.loads((tmp_path / "probe_details.json").read_text())
     assert details["encoders"]["simclip:random"]["objects"]
+    objects = details["encoders"]["simclip:random"]["objects"].values()
+    shares = [o["within_grasp_tolerance"] for o in objects]
+    assert all(0 <= x <= 1 for x in shares)
+    assert details["encoders"]["simclip:random"]["within_grasp_tolerance"] == float(np.median(shares))
     with pytest.raises(SystemExit):  # a committed result is not overwritten without --force
         probe.main(["--out", "README.md"])
 

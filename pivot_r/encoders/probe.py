@@ -12,7 +12,10 @@ predicts
 `target_cm` is the median over objects of each object's median error on the held-out frames, `gripper_cm` the
 median gripper error, `frames` the number of held-out frames. Results go to data/results/encoder_probe.json
 (`--out`; a committed result is not overwritten without `--force`) and, per object and with the errors on
-the probe's own training frames (how much it overfits), to <out stem>_details.json.
+the probe's own training frames (how much it overfits), to <out stem>_details.json. The details also give, per
+object, the share of held-out frames located within the 12 mm a grasp needs (`pivot_r.sim.progress.AT_GRASP_M`,
+the progress check's tolerance), and the median of those shares as `within_grasp_tolerance`: how often a linear
+read-out of one frame is precise enough to grasp by.
 """
 from __future__ import annotations
 
@@ -27,6 +30,7 @@ import numpy as np
 import torch
 
 from ..config import RESULTS_DIR, ROOT, smoke_or
+from ..sim.progress import AT_GRASP_M
 from . import frames as fb
 
 RIDGE_GRID = tuple(10.0 ** np.arange(-3, 3.01, 0.5))  # strengths, relative to the mean kernel diagonal
@@ -106,7 +110,9 @@ def probe(encoder, train: fb.FrameBank, test: fb.FrameBank, seed: int = 0, min_f
         if len(tr) < min_frames or len(te) < 1:
             continue
         pred, fit, lam = ridge.fit_predict(tr, train.positions[tr, k, :2], te, train.episode[tr], rng)
-        objects[name] = {"median_cm": 100 * float(np.median(np.linalg.norm(pred - test.positions[te, k, :2], axis=1))),
+        error = np.linalg.norm(pred - test.positions[te, k, :2], axis=1)
+        objects[name] = {"median_cm": 100 * float(np.median(error)),
+                         "within_grasp_tolerance": round(float(np.mean(error < AT_GRASP_M)), 3),
                          "train_median_cm": 100 * float(np.median(np.linalg.norm(fit - train.positions[tr, k, :2], axis=1))),
                          "train_frames": int(len(tr)), "test_frames": int(len(te)), "ridge": lam}
     if not objects:
@@ -119,6 +125,7 @@ def probe(encoder, train: fb.FrameBank, test: fb.FrameBank, seed: int = 0, min_f
     return {"target_cm": round(float(np.median([o["median_cm"] for o in objects.values()])), 2),
             "gripper_cm": round(gripper["median_cm"], 2), "frames": int(len(test)),
             "details": {"objects": objects, "gripper": gripper, "train_frames": int(len(train)),
+                        "within_grasp_tolerance": float(np.median([o["within_grasp_tolerance"] for o in objects.values()])),
                         "token_dim": encoder.dim, "checkpoint": encoder.checkpoint,
                         "seconds": round(time.time() - t0, 1)}}
 
@@ -181,7 +188,8 @@ def main(argv=None) -> int:
         results[spec] = r
         print(f"{spec:40s} objects {r['target_cm']:6.2f} cm   gripper {r['gripper_cm']:6.2f} cm   "
               f"({r['frames']} held-out frames, {details[spec]['train_frames']} training; in-sample objects "
-              f"{np.median([o['train_median_cm'] for o in details[spec]['objects'].values()]):.2f} cm)", flush=True)
+              f"{np.median([o['train_median_cm'] for o in details[spec]['objects'].values()]):.2f} cm; within the "
+              f"grasp's {100 * AT_GRASP_M:.1f} cm: {100 * details[spec]['within_grasp_tolerance']:.0f} % of frames)", flush=True)
     command = "python -m pivot_r.encoders.probe " + " ".join(argv)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps({"command": command, "default": args.default, "encoders": results}, indent=1) + "\n")

@@ -114,8 +114,9 @@ def check_out(out) -> Path:
 
 
 def check_arguments(levels, skills, episodes: int, variation: str, *, workers: int = 1, noise: float = 0.0,
-                    noise_kind: str = "white", valid_fraction: float = 0.0, image_size: int = 224, control_hz: float = 10.0,
-                    phrasing: str = "train", out=None, seed: int = 0, per_skill: dict[str, int] | None = None):
+                    noise_kind: str = "white", valid_fraction: float = 0.0, image_size: int = 224,
+                    control_hz: float = 10.0, phrasing: str = "train", out=None, seed: int = 0,
+                    per_skill: dict[str, int] | None = None):
     """Raise ValueError, saying what is allowed, for any bad argument; return the checked levels and skills.
 
     Called before anything starts (no worker, no file), so a typo never costs a run.
@@ -307,7 +308,10 @@ def collect(levels, skills, episodes: int, seed: int, out: str | Path, workers: 
     settings = {"image_size": image_size, "phrasing": phrasing, "noise": noise, "noise_kind": noise_kind,
                 "variation": variation, "control_hz": control_hz}
     env_config = {**asdict(EnvConfig(image_size=image_size, phrasing=phrasing, control_hz=control_hz)),
-                  "variation": variation, "noise": noise, **({"noise_kind": noise_kind} if noise else {}), "seed": seed, "levels": levels, "skills": skills,
+                  "variation": variation, "noise": noise,
+                  # only with noise, so a clean collection records (and identifies its content) as before
+                  **({"noise_kind": noise_kind} if noise else {}),
+                  "seed": seed, "levels": levels, "skills": skills,
                   "episodes_per_task": episodes, **({"episodes_per_skill": dict(per_skill)} if per_skill else {})}
     stats = {"skill": defaultdict(lambda: [0, 0]), "level": defaultdict(lambda: [0, 0])}
     lengths = []

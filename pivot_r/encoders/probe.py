@@ -125,7 +125,8 @@ def probe(encoder, train: fb.FrameBank, test: fb.FrameBank, seed: int = 0, min_f
     return {"target_cm": round(float(np.median([o["median_cm"] for o in objects.values()])), 2),
             "gripper_cm": round(gripper["median_cm"], 2), "frames": int(len(test)),
             "details": {"objects": objects, "gripper": gripper, "train_frames": int(len(train)),
-                        "within_grasp_tolerance": float(np.median([o["within_grasp_tolerance"] for o in objects.values()])),
+                        "within_grasp_tolerance": float(np.median([o["within_grasp_tolerance"]
+                                                                   for o in objects.values()])),
                         "token_dim": encoder.dim, "checkpoint": encoder.checkpoint,
                         "seconds": round(time.time() - t0, 1)}}
 
@@ -189,7 +190,8 @@ def main(argv=None) -> int:
         print(f"{spec:40s} objects {r['target_cm']:6.2f} cm   gripper {r['gripper_cm']:6.2f} cm   "
               f"({r['frames']} held-out frames, {details[spec]['train_frames']} training; in-sample objects "
               f"{np.median([o['train_median_cm'] for o in details[spec]['objects'].values()]):.2f} cm; within the "
-              f"grasp's {100 * AT_GRASP_M:.1f} cm: {100 * details[spec]['within_grasp_tolerance']:.0f} % of frames)", flush=True)
+              f"grasp's {100 * AT_GRASP_M:.1f} cm: {100 * details[spec]['within_grasp_tolerance']:.0f} % of frames)",
+              flush=True)
     command = "python -m pivot_r.encoders.probe " + " ".join(argv)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps({"command": command, "default": args.default, "encoders": results}, indent=1) + "\n")

@@ -79,8 +79,10 @@ class RunConfig:
         changed = [f"{f.name} {getattr(self, f.name)}" for f in fields(self) if f.name not in NOT_RESULTS
                    and f.name != "model_overrides" and getattr(self, f.name) != getattr(main, f.name)]
         changed += [f"train --set {kv}" for kv in self.model_overrides]
+        budget = any(kv.split("=")[0].strip() in ("steps", "batch_size") for kv in self.model_overrides)
+        kept = "encoder, preset, evaluation seeds" if budget else "encoder, preset, training budget, evaluation seeds"
         return (f"the main run with {', '.join(changed) or 'nothing changed'}, on {Path(self.dataset).name}; "
-                "everything else (encoder, preset, training budget, evaluation seeds) as the main run")
+                f"everything else ({kept}) as the main run")
 
     @property
     def checkpoints(self) -> Path:

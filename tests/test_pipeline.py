@@ -91,6 +91,9 @@ def test_a_named_variant_keeps_its_own_files_and_passes_its_change_to_collect(tm
     assert cfg.dataset.name == "miniwave-noise03.hdf5" and cfg.checkpoints.name == "cpu-noise03"
     assert cfg.eval_dir("rt1", "seen").parts[-3:] == ("cpu-noise03", "rt1-oracle", "seen")
     assert "noise 0.3" in cfg.describe() and "miniwave-noise03.hdf5" in cfg.describe()
+    assert "training budget, evaluation seeds) as the main run" in cfg.describe()
+    longer = pipeline.RunConfig(name="long", model_overrides=("steps=12000",)).describe()
+    assert "train --set steps=12000" in longer and "training budget" not in longer  # the budget is what changed
     [collect] = pipeline.commands(pipeline.RunConfig(dataset=tmp_path / "new.hdf5", noise=0.3))["collect"]
     assert collect[collect.index("--noise") + 1] == "0.3" and collect[collect.index("--noise-kind") + 1] == "white"
     drift = pipeline.RunConfig(dataset=tmp_path / "new.hdf5", noise=0.2, noise_kind="drift")

@@ -2,8 +2,9 @@
 
     python -m pivot_r.sensitivity --ckpt data/checkpoints/cpu/pivot_r/last.pt --batches 10
 
-Teacher-forced, on the held-out demos of the checkpoint's own dataset and feature cache (the samples `train`'s
-validation uses). Each condition changes one input of every sample and keeps the rest:
+Teacher-forced, on the held-out demos of the checkpoint's own dataset and feature cache (the file's valid split,
+which `train` validates on), a seeded random subset of their samples. Each condition changes one input of every
+sample and keeps the rest:
 
     real            the samples as they are
     state_static    the states S_{t-h+1..t} replaced by h copies of S_t: no velocity to read the last action off

@@ -204,6 +204,14 @@ def require_training_seeds(jobs: list[EpisodeJob], data: TrainingData) -> None:
                          f"dataset {data.path} (first: {unseen[0]}); ask for fewer --episodes per level")
 
 
+def check_seeds(jobs: list[EpisodeJob], data: TrainingData, cfg: "EvalConfig") -> None:
+    """Held-out runs may use none of the training dataset's seeds; --training-seeds runs only those."""
+    if cfg.training_seeds:
+        require_training_seeds(jobs, data)
+    else:
+        refuse_training_seeds(jobs, data, cfg.seed)
+
+
 # ---------------------------------------------------------------------------------------- checkpoints
 @dataclass(frozen=True)
 class CheckpointFacts:
@@ -600,10 +608,7 @@ def evaluate(policy_factory: Callable, out, config: EvalConfig | None = None, *,
     trained_on = None
     if dataset is not None:
         trained_on = training_data(dataset, dataset_content_id)
-        if cfg.training_seeds:
-            require_training_seeds(jobs, trained_on)
-        else:
-            refuse_training_seeds(jobs, trained_on, cfg.seed)
+        check_seeds(jobs, trained_on, cfg)
     elif cfg.training_seeds:
         raise ValueError("training_seeds=True needs the policy's training dataset (dataset=)")
     if cfg.workers > 1:
@@ -883,11 +888,7 @@ def main(argv=None) -> int:
                             control_hz=kwargs.pop("control_hz"), image_size=kwargs.pop("image_size"),
                             phrasing=phrasing, replays=args.replays, training_seeds=args.training_seeds)
         if data is not None:  # checked here too, so a clash is a usage error (exit 2) before anything starts
-            jobs = make_episode_jobs(config.levels, config.skills, config.episodes, config.seed)
-            if config.training_seeds:
-                require_training_seeds(jobs, data)
-            else:
-                refuse_training_seeds(jobs, data, config.seed)
+            check_seeds(make_episode_jobs(config.levels, config.skills, config.episodes, config.seed), data, config)
         if args.ckpt:  # fail now, not in every worker, when the runtime policy is missing
             try:
                 import_module("pivot_r.policy")

@@ -55,10 +55,10 @@ def sensitivity(ckpt, batches: int = 10, batch_size: int = 64, seed: int = 0, ca
     from .encoders.cache import open_cache
     from .models.prompt import PromptEncoder
     from .policy import PolicyRunner
-    from .train import collate, load_checkpoint
+    from .train import collate
 
     runner = PolicyRunner.from_checkpoint(ckpt)
-    facts = load_checkpoint(ckpt)
+    facts = runner.info  # what the checkpoint records of its run: dataset, waypoint policy, ...
     model = runner.model.eval()
     dataset = Path(facts["dataset"]["path"])
     frames = open_cache(dataset, runner.image_encoder, cache, progress=False)

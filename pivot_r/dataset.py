@@ -14,7 +14,7 @@ import numpy as np
 import torch
 import torch.utils.data
 
-from . import waypoints as wp
+from . import privileged, waypoints as wp
 from .data import (DatasetError, FileInfo, _child, _dataset, _open, _open_h5, _names, _read_frames, _where,
                    array_specs, file_info, read_demo)
 
@@ -106,18 +106,22 @@ class WaypointDataset(torch.utils.data.Dataset):
     encoders do their own normalisation. Everything but the frames is read and validated once, here;
     frames come from `frames` (default: `HDF5Frames` over this file), any object with
     `read(demo_name, indices) -> array` whose first axis follows `indices`.
+    `privileged_target` adds "target_offset" (h, 3): the vector from the gripper to the current primitive's
+    target at each history step, from the stored qpos (`pivot_r.privileged`; an ablation input).
     """
 
     def __init__(self, path: str | Path, waypoints: str = "pac+rsc", history: int = 3,
-                 demo_split: str | None = "train", frames=None):
+                 demo_split: str | None = "train", frames=None, privileged_target: bool = False):
         if waypoints not in wp.POLICIES:
             raise ValueError(f"unknown waypoint policy {waypoints!r}; choose one of: {', '.join(wp.POLICIES)}")
         if isinstance(history, bool) or not isinstance(history, int) or history < 1:
             raise ValueError(f"history must be an integer >= 1, not {history!r}")
         self.path, self.policy, self.history, self.demo_split = Path(path), waypoints, history, demo_split
+        self.privileged_target = privileged_target
         self.index: list[tuple[str, int]] = []
         self.meta: dict[str, dict] = {}
         crc32 = {}
+        env = _kinematics_env() if privileged_target else None
         with _open(self.path) as (f, info):
             self.content_id = info.content_id
             for name in _names(info, demo_split):
@@ -133,6 +137,9 @@ class WaypointDataset(torch.utils.data.Dataset):
                     "state": d["obs/state"],
                     "actions": d["actions"],
                 }
+                if env is not None:
+                    self.meta[name]["target_offset"] = privileged.demo_target_offsets(
+                        env, d["states"], [p.target for p in d["plan"]], self.meta[name]["primitive"])
                 crc32[name] = d["obs/rgb_crc32"]
                 self.index.extend((name, t) for t in range(d["T"]))
         self.frames = frames if frames is not None else HDF5Frames(self.path, self.content_id, crc32)
@@ -158,4 +165,12 @@ class WaypointDataset(torch.utils.data.Dataset):
             "action": torch.from_numpy(meta["actions"][t].copy()),                      # (7,)
             "waypoint_rgb": torch.from_numpy(np.ascontiguousarray(frames[-1])),         # (H, W, 3) uint8
             "waypoint_index": m, "t": t, "demo": name, "level": meta["level"], "skill": meta["skill"],
+            **({"target_offset": torch.from_numpy(meta["target_offset"][history])} if self.privileged_target else {}),
         }
+
+
+def _kinematics_env():
+    """An env whose model places every catalogue object from a stored qpos (no renderer is opened)."""
+    from .sim.env import MiniWaveEnv
+
+    return MiniWaveEnv()

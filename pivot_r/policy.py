@@ -12,6 +12,9 @@ frame, exactly as `WaypointDataset` pads. Each stage is timed with perf_counter 
     scene     PIVOT-R's scene module (F_M'); empty for models without a separate one
     action    the action module (for the baselines: the whole model)
     step      the whole act() call
+A checkpoint trained with `privileged_target` (an ablation, `pivot_r.privileged`) is privileged: the harness
+calls `attach(env)`, and each step's gripper-to-target vector is read from the simulator, for the target of the
+plan's primitive whose text the parser gave.
 The stages can also be called one by one (`observe`, `predict_waypoint`, `predict_action`), which is what an
 asynchronous executor needs: the scene module at a low rate, the action module on its latest output.
 """
@@ -24,6 +27,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from . import privileged
 from .models import model_class
 from .models.config import ModelConfig
 from .models.prompt import PromptEncoder
@@ -37,6 +41,8 @@ class PolicyRunner:
         self.device = torch.device(device)
         self.info = dict(info or {})
         self.history = model.cfg.history
+        self.privileged = model.cfg.privileged_target
+        self.env = None
         self.has_scene_module = hasattr(model, "predict_waypoint")
         self.timings: dict[str, list[float]] = {"encoder": [], "scene": [], "action": [], "step": []}
         self.reset()
@@ -64,6 +70,21 @@ class PolicyRunner:
         info["path"] = str(path)
         return cls(model, image_encoder, text_encoder, info, device)
 
+    def attach(self, env) -> None:
+        """The simulator a privileged (`privileged_target`) checkpoint reads its target offsets from."""
+        self.env = env
+
+    def target_offset(self, primitive_text: str) -> np.ndarray:
+        """Gripper -> target (3,) of the current plan's primitive named `primitive_text`, from the attached env."""
+        if self.env is None or self.env.task is None:
+            raise RuntimeError("this checkpoint was trained with privileged_target: attach(env) and reset the env "
+                               "before acting")
+        targets = {p.text: p.target for p in self.env.plan}
+        if primitive_text not in targets:
+            raise ValueError(f"privileged_target: {primitive_text!r} is not a primitive of the episode's plan "
+                             f"({', '.join(targets)}); run it with the oracle parser")
+        return privileged.target_offset(self.env, targets[primitive_text])
+
     # ---------------------------------------------------------------------------------------- episode
     def reset(self) -> None:
         """Forget the history (call at the start of every episode)."""
@@ -71,7 +92,8 @@ class PolicyRunner:
         self._states: deque[torch.Tensor] = deque(maxlen=self.history)
 
     def observe(self, obs: dict) -> None:
-        """Encode the live frame and push it and the state into the history."""
+        """Encode the live frame and push it and the state (with `privileged_target`, the state and
+        obs["target_offset"]) into the history."""
         rgb, state = obs["rgb"], obs["state"]
         if not (isinstance(rgb, np.ndarray) and rgb.dtype == np.uint8 and rgb.ndim == 3 and rgb.shape[-1] == 3):
             raise ValueError(f"obs['rgb'] must be an HxWx3 uint8 array, not {getattr(rgb, 'dtype', type(rgb))} "
@@ -82,6 +104,8 @@ class PolicyRunner:
         self.timings["encoder"].append(1000 * (time.perf_counter() - t0))
         tokens = tokens.half().float()  # the cache stores fp16 tokens: act on what training saw
         s = torch.as_tensor(np.asarray(state, dtype=np.float32), device=self.device)
+        if self.privileged:  # the state history carries the offset beside S_t; batch() splits them again
+            s = torch.cat([s, torch.as_tensor(np.asarray(obs["target_offset"], dtype=np.float32), device=self.device)])
         if not self._frames:  # the first frame pads the history, as WaypointDataset does
             for _ in range(self.history - 1):
                 self._frames.append(tokens)
@@ -93,8 +117,12 @@ class PolicyRunner:
         if not self._frames:
             raise RuntimeError("observe(obs) before asking for an action")
         text, mask = self.prompts.encode([instruction], [primitive_text])
-        return {"obs_tokens": torch.stack(list(self._frames))[None], "state": torch.stack(list(self._states))[None],
-                "text_tokens": text.to(self.device), "text_mask": mask.to(self.device)}
+        states = torch.stack(list(self._states))[None]
+        batch = {"obs_tokens": torch.stack(list(self._frames))[None], "state": states[..., :self.model.cfg.state_dim],
+                 "text_tokens": text.to(self.device), "text_mask": mask.to(self.device)}
+        if self.privileged:
+            batch["target_offset"] = states[..., self.model.cfg.state_dim:]
+        return batch
 
     @torch.no_grad()
     def predict_waypoint(self, instruction: str, primitive_text: str, batch: dict | None = None) -> torch.Tensor:
@@ -124,6 +152,8 @@ class PolicyRunner:
     def act(self, obs: dict, instruction: str, primitive_text: str) -> np.ndarray:
         """One synchronous control step: encode, scene module, action module."""
         t0 = time.perf_counter()
+        if self.privileged:
+            obs = {**obs, "target_offset": self.target_offset(primitive_text)}
         self.observe(obs)
         action = self.predict_action(instruction, primitive_text)
         self.timings["step"].append(1000 * (time.perf_counter() - t0))

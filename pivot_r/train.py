@@ -91,6 +91,8 @@ def collate(items: list[dict], prompts: PromptEncoder, device="cpu") -> dict:
         "waypoint_tokens": torch.stack([torch.as_tensor(it["waypoint_rgb"]) for it in items]).float(),
         "action": torch.stack([it["action"] for it in items]).float(),
     }
+    if "target_offset" in items[0]:
+        batch["target_offset"] = torch.stack([it["target_offset"] for it in items]).float()
     return {k: v.to(device) for k, v in batch.items()}
 
 
@@ -270,8 +272,8 @@ def train(args) -> dict:
     text_encoder = make_text_encoder(args.text_encoder)
     frames = open_cache(dataset_path, image_encoder, args.cache, progress=dist.main)
     meta = dataset_meta(dataset_path)
-    train_set = WaypointDataset(dataset_path, waypoints, cfg0.history, "train", frames)
-    val_set = WaypointDataset(dataset_path, waypoints, cfg0.history, "valid", frames)
+    train_set, val_set = (WaypointDataset(dataset_path, waypoints, cfg0.history, split, frames, cfg0.privileged_target)
+                          for split in ("train", "valid"))
     if args.preload:
         lengths = {n: len(m["state"]) for d in (train_set, val_set) for n, m in d.meta.items()}
         memory = MemoryFrames(frames, lengths)

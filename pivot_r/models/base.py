@@ -8,6 +8,7 @@ A batch is a dict of batch-first tensors (contracts: models):
     text_mask        (B, L) bool            the rest the instruction; True on real tokens
     waypoint_tokens  (B, 49, token_dim)     training only: the scene target M_t (GR-1: the next frame)
     action           (B, 7) in [-1, 1]      training only: A_t
+    target_offset    (B, h, 3)              only with `privileged_target`: gripper -> primitive target (metres)
 """
 from __future__ import annotations
 
@@ -15,6 +16,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from .. import privileged
 from .blocks import init_weights
 from .config import ModelConfig
 from .tokenizer import ActionTokenizer
@@ -49,7 +51,7 @@ class InputStem(nn.Module):
         self.patch_pos = nn.Parameter(torch.zeros(cfg.num_tokens, d))
         self.frame_pos = nn.Parameter(torch.zeros(cfg.history + 1, d))  # index h: the predicted future frame
         self.text_segment = nn.Parameter(torch.zeros(2, d))     # 0: primitive + target, 1: instruction
-        state_in = cfg.history * (cfg.state_dim + cfg.state_frame_channels)
+        state_in = cfg.history * (cfg.state_dim + cfg.state_frame_channels + 3 * cfg.privileged_target)
         self.state_mlp = nn.Sequential(nn.Linear(state_in, d), nn.GELU(), nn.Linear(d, d))
         # state statistics of the training set (set by Policy.fit_statistics; part of the checkpoint)
         self.register_buffer("state_mean", torch.zeros(cfg.state_dim))
@@ -77,11 +79,14 @@ class InputStem(nn.Module):
 
     def state(self, batch: dict) -> torch.Tensor:
         """One token (B, 1, d): MLP(S_{t-h+1..t}) on standardised states (B, h, 7); with `state_frame_channels`,
-        each frame's frame-level channels (read from its first token, raw) beside its state."""
+        each frame's frame-level channels (read from its first token, raw) beside its state; with
+        `privileged_target`, each step's target offset (B, h, 3) in units of `privileged.SCALE_M`."""
         s = (batch["state"].float() - self.state_mean) / self.state_std
         n = self.cfg.state_frame_channels
         if n:
             s = torch.cat([s, batch["obs_tokens"][:, :, 0, -n:].float()], -1)
+        if self.cfg.privileged_target:
+            s = torch.cat([s, batch["target_offset"].float() / privileged.SCALE_M], -1)
         return self.state_mlp(s.reshape(len(s), -1))[:, None]
 
 
@@ -148,12 +153,15 @@ def check_batch(batch: dict, cfg: ModelConfig, training: bool, waypoint: bool = 
     need = ["obs_tokens", "state", "text_tokens", "text_mask"] + (["action"] if training else [])
     if training and waypoint:
         need.append("waypoint_tokens")
+    if cfg.privileged_target:
+        need.append("target_offset")
     missing = [k for k in need if k not in batch]
     if missing:
         raise ValueError(f"batch lacks {missing}; it has {sorted(batch)}")
     B = batch["obs_tokens"].shape[0]
     expect = {"obs_tokens": (B, cfg.history, cfg.num_tokens, cfg.token_dim),
               "state": (B, cfg.history, cfg.state_dim),
+              "target_offset": (B, cfg.history, 3),
               "text_mask": (B, batch["text_tokens"].shape[1]),
               "action": (B, cfg.action_dim),
               "waypoint_tokens": (B, cfg.num_tokens, cfg.token_dim)}

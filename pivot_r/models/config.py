@@ -45,6 +45,8 @@ class ModelConfig:
     state_frame_channels: int = 0   # > 0: the last N channels of the image tokens are frame-level (the same in all
     #                                 49; SimCLIP's keypoint locations and in-view probabilities, N = 42), and join
     #                                 S_{t-h+1..t} in the state MLP as they are: an ablation (README)
+    privileged_target: bool = False  # the vector from the gripper to the current primitive's target, read from the
+    #                                  simulator, joins each S_t: is perception the limit? (pivot_r.privileged)
     use_primitive: bool | None = None  # primitive in the prompt? None: the model's own default (PIVOT-R yes,
     #                                    the baselines no, as in the paper where only PIVOT-R has a parser)
     scene_residual: bool = True     # F_M' = O_t + change: "nothing moves" is the starting guess, not zeros
@@ -91,6 +93,8 @@ class ModelConfig:
             if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v <= high:
                 raise ValueError(f"ModelConfig.{name} must be an integer in [0, {high}] (token_dim {self.token_dim}), "
                                  f"not {v!r}")
+        if not isinstance(self.privileged_target, bool):
+            raise ValueError(f"ModelConfig.privileged_target must be True or False, not {self.privileged_target!r}")
         if self.use_primitive not in (None, True, False):
             raise ValueError(f"ModelConfig.use_primitive must be None, True or False, not {self.use_primitive!r}")
 

@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from . import privileged
+from . import localiser, privileged
 from .models import model_class
 from .models.config import ModelConfig
 from .models.prompt import PromptEncoder
@@ -122,6 +122,7 @@ class PolicyRunner:
                  "text_tokens": text.to(self.device), "text_mask": mask.to(self.device)}
         if self.privileged:
             batch["target_offset"] = states[..., self.model.cfg.state_dim:]
+        batch["target_index"] = torch.tensor([localiser.target_index(primitive_text)], device=self.device)
         return batch
 
     @torch.no_grad()

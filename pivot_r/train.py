@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from . import waypoints as wp
+from . import localiser, waypoints as wp
 from .atomic import save_torch, write_json
 from .config import smoke_or
 from .models import MODELS, make_model, model_class
@@ -93,6 +93,7 @@ def collate(items: list[dict], prompts: PromptEncoder, device="cpu") -> dict:
     }
     if "target_offset" in items[0]:
         batch["target_offset"] = torch.stack([it["target_offset"] for it in items]).float()
+    batch["target_index"] = torch.tensor([localiser.target_index(it["primitive"]) for it in items])
     return {k: v.to(device) for k, v in batch.items()}
 
 
@@ -291,6 +292,12 @@ def train(args) -> dict:
                          f"{cfg.batch_size}; collect more demos or pass a smaller --batch-size")
     model.fit_statistics(np.concatenate([m["actions"] for m in train_set.meta.values()]),
                          np.concatenate([m["state"] for m in train_set.meta.values()]))
+    localiser_report = None
+    if cfg.perceived_target:  # deterministic (a least-squares fit), so a resumed run fits the same maps again
+        coef, localiser_report = localiser.fit_on_demos(dataset_path, list(train_set.meta), list(val_set.meta), frames)
+        model.fit_localiser(coef)
+        if dist.main:
+            print(f"perceived target: {localiser_report}", file=sys.stderr)
     model.to(device)
     prompts = PromptEncoder(text_encoder, cfg.primitive_tokens)
     optimizer = torch.optim.AdamW(param_groups(model, cfg.weight_decay), lr=cfg.lr, betas=(0.9, 0.95))
@@ -325,7 +332,8 @@ def train(args) -> dict:
                    "train_samples": len(train_set), "valid_samples": len(val_set),
                    "train_demos": len(train_set.meta), "valid_demos": len(val_set.meta),
                    "steps_per_epoch": steps_per_epoch, "trainable_params": model.num_trainable(),
-                   "control_hz": meta["control_hz"], "device": str(device), "threads": torch.get_num_threads()}
+                   "control_hz": meta["control_hz"], "device": str(device), "threads": torch.get_num_threads(),
+                   **({"localiser": localiser_report} if localiser_report else {})}
     metrics = Metrics(out, description, step) if dist.main else None
 
     def checkpoint(path: Path) -> None:

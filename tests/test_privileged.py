@@ -75,3 +75,50 @@ def test_a_privileged_checkpoint_runs_closed_loop_and_the_results_say_so(privile
     assert s["episodes"] == 1 and s["policy"]["privileged"] is True
     record = json.loads((tmp_path / "eval" / ev.LOG_NAME).read_text().splitlines()[-1])
     assert record["policy_privileged"] is True and record["steps"] > 0
+
+
+def test_the_perceived_target_reads_the_named_objects_keypoint(pick_cache):
+    """The perceived offset's parts: the object a primitive names, its keypoint channels, the fitted maps."""
+    import torch
+
+    from pivot_r import localiser
+    from pivot_r.encoders import make_image_encoder
+    from pivot_r.encoders.cache import open_cache
+
+    assert localiser.target_index("close to the cola can") == localiser.OBJECTS.index("cola can")
+    assert localiser.target_index("open the door") == -1 and localiser.target_index("") == -1
+    K = len(localiser.KEYPOINTS)
+    tokens = torch.zeros(2, 3, 49, 10 + 3 * K)
+    tokens[1, :, :, 10 + 2 * 4: 10 + 2 * 4 + 2] = torch.tensor([0.25, -0.5])  # object 4's (u, v) in every token
+    assert torch.equal(localiser.keypoint_uv(tokens, torch.tensor([0, 4]))[1], torch.tensor([[0.25, -0.5]] * 3))
+    # a map that reads xyz = (u, v, 1): the offset is that minus the gripper, and zero for a door primitive
+    coef = torch.zeros(len(localiser.OBJECTS), localiser.FEATURES, 3)
+    coef[:, 1, 0] = coef[:, 2, 1] = coef[:, 0, 2] = 1.0
+    grip = torch.full((2, 3, 3), 0.1)
+    off = localiser.perceived_offset(tokens, torch.tensor([-1, 4]), grip, coef)
+    assert torch.equal(off[0], torch.zeros(3, 3)) and torch.allclose(off[1], torch.tensor([[0.15, -0.6, 0.9]] * 3))
+    # fitted on real demos: SimCLIP at random init sees nothing, but the fit runs and reports held-out frames
+    frames = open_cache(pick_cache["dataset"], make_image_encoder(ENCODER), pick_cache["cache"], progress=False)
+    ds = WaypointDataset(pick_cache["dataset"], demo_split=None)
+    names = list(ds.meta)
+    maps, report = localiser.fit_on_demos(pick_cache["dataset"], names[:2], names[2:], frames)
+    assert maps.shape == (len(localiser.OBJECTS), localiser.FEATURES, 3) and np.isfinite(maps).all()
+    assert report["valid_frames"] > 0 and report["median_cm"] > 0
+
+
+def test_a_perceived_target_model_trains_and_is_not_privileged(pick_cache, tmp_path):
+    from pivot_r import localiser, train as tr
+    from pivot_r.policy import PolicyRunner
+
+    out = tmp_path / "run"
+    assert tr.main(["--model", "pivot_r", "--preset", "smoke", "--dataset", str(pick_cache["dataset"]),
+                    "--cache", str(pick_cache["cache"]), "--image-encoder", ENCODER, "--out", str(out),
+                    "--steps", "3", "--threads", "1", "--set", "perceived_target=true"]) == 0
+    assert "localiser" in json.loads((out / "metrics.json").read_text())["run"]
+    runner = PolicyRunner.from_checkpoint(out / "last.pt")
+    assert not runner.privileged and runner.model.stem.localiser_maps.abs().sum() > 0
+    runner.observe({"rgb": np.zeros((64, 64, 3), np.uint8), "state": np.zeros(7, np.float32)})
+    assert runner.batch("x", "close to the apple")["target_index"].tolist() == [localiser.OBJECTS.index("apple")]
+    with pytest.raises(ValueError, match="choose one"):
+        tr.main(["--model", "pivot_r", "--preset", "smoke", "--dry-run", "--set", "perceived_target=true",
+                 "--set", "privileged_target=true"])

@@ -9,6 +9,7 @@ A batch is a dict of batch-first tensors (contracts: models):
     waypoint_tokens  (B, 49, token_dim)     training only: the scene target M_t (GR-1: the next frame)
     action           (B, 7) in [-1, 1]      training only: A_t
     target_offset    (B, h, 3)              only with `privileged_target`: gripper -> primitive target (metres)
+    target_index     (B,) long              the catalogue object the primitive names, or -1 (`localiser.target_index`)
 """
 from __future__ import annotations
 
@@ -16,7 +17,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from .. import privileged
+from .. import localiser, privileged
 from .blocks import init_weights
 from .config import ModelConfig
 from .tokenizer import ActionTokenizer
@@ -51,11 +52,13 @@ class InputStem(nn.Module):
         self.patch_pos = nn.Parameter(torch.zeros(cfg.num_tokens, d))
         self.frame_pos = nn.Parameter(torch.zeros(cfg.history + 1, d))  # index h: the predicted future frame
         self.text_segment = nn.Parameter(torch.zeros(2, d))     # 0: primitive + target, 1: instruction
-        state_in = cfg.history * (cfg.state_dim + cfg.state_frame_channels + 3 * cfg.privileged_target)
+        state_in = cfg.history * (cfg.state_dim + cfg.state_frame_channels + cfg.target_channels)
         self.state_mlp = nn.Sequential(nn.Linear(state_in, d), nn.GELU(), nn.Linear(d, d))
         # state statistics of the training set (set by Policy.fit_statistics; part of the checkpoint)
         self.register_buffer("state_mean", torch.zeros(cfg.state_dim))
         self.register_buffer("state_std", torch.ones(cfg.state_dim))
+        if cfg.perceived_target:  # the keypoint-to-table maps (set by Policy.fit_localiser; part of the checkpoint)
+            self.register_buffer("localiser_maps", torch.zeros(len(localiser.OBJECTS), localiser.FEATURES, 3))
         self.apply(init_weights)
         for p in (self.patch_pos, self.frame_pos, self.text_segment):
             nn.init.normal_(p, std=0.02)
@@ -80,13 +83,18 @@ class InputStem(nn.Module):
     def state(self, batch: dict) -> torch.Tensor:
         """One token (B, 1, d): MLP(S_{t-h+1..t}) on standardised states (B, h, 7); with `state_frame_channels`,
         each frame's frame-level channels (read from its first token, raw) beside its state; with
-        `privileged_target`, each step's target offset (B, h, 3) in units of `privileged.SCALE_M`."""
-        s = (batch["state"].float() - self.state_mean) / self.state_std
+        `privileged_target` or `perceived_target`, each step's target offset (B, h, 3) in units of
+        `privileged.SCALE_M`."""
+        raw = batch["state"].float()
+        s = (raw - self.state_mean) / self.state_std
         n = self.cfg.state_frame_channels
         if n:
             s = torch.cat([s, batch["obs_tokens"][:, :, 0, -n:].float()], -1)
         if self.cfg.privileged_target:
             s = torch.cat([s, batch["target_offset"].float() / privileged.SCALE_M], -1)
+        if self.cfg.perceived_target:
+            offset = localiser.perceived_offset(batch["obs_tokens"], batch["target_index"], raw[..., :3], self.localiser_maps)
+            s = torch.cat([s, offset / privileged.SCALE_M], -1)
         return self.state_mlp(s.reshape(len(s), -1))[:, None]
 
 
@@ -112,6 +120,10 @@ class Policy(nn.Module):
         self.stem = InputStem(cfg)
 
     # ------------------------------------------------------------------------------ data statistics
+    def fit_localiser(self, coef) -> None:
+        """Set the perceived target's keypoint-to-table maps (`localiser.fit_on_demos`)."""
+        self.stem.localiser_maps.copy_(torch.as_tensor(coef, dtype=torch.float32))
+
     def fit_statistics(self, actions, states) -> None:
         """Fit the action bins and the state standardisation on the training set: (N, 7) and (M, 7) arrays."""
         self.tokenizer.fit(actions)
@@ -155,6 +167,8 @@ def check_batch(batch: dict, cfg: ModelConfig, training: bool, waypoint: bool = 
         need.append("waypoint_tokens")
     if cfg.privileged_target:
         need.append("target_offset")
+    if cfg.perceived_target:
+        need.append("target_index")
     missing = [k for k in need if k not in batch]
     if missing:
         raise ValueError(f"batch lacks {missing}; it has {sorted(batch)}")
@@ -162,6 +176,7 @@ def check_batch(batch: dict, cfg: ModelConfig, training: bool, waypoint: bool = 
     expect = {"obs_tokens": (B, cfg.history, cfg.num_tokens, cfg.token_dim),
               "state": (B, cfg.history, cfg.state_dim),
               "target_offset": (B, cfg.history, 3),
+              "target_index": (B,),
               "text_mask": (B, batch["text_tokens"].shape[1]),
               "action": (B, cfg.action_dim),
               "waypoint_tokens": (B, cfg.num_tokens, cfg.token_dim)}

@@ -47,6 +47,8 @@ class ModelConfig:
     #                                 S_{t-h+1..t} in the state MLP as they are: an ablation (README)
     privileged_target: bool = False  # the vector from the gripper to the current primitive's target, read from the
     #                                  simulator, joins each S_t: is perception the limit? (pivot_r.privileged)
+    perceived_target: bool = False  # the same vector, perceived: the named object's SimCLIP keypoint mapped to the
+    #                                 table, minus the gripper's state (pivot_r.localiser; needs SimCLIP tokens)
     use_primitive: bool | None = None  # primitive in the prompt? None: the model's own default (PIVOT-R yes,
     #                                    the baselines no, as in the paper where only PIVOT-R has a parser)
     scene_residual: bool = True     # F_M' = O_t + change: "nothing moves" is the starting guess, not zeros
@@ -93,8 +95,12 @@ class ModelConfig:
             if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v <= high:
                 raise ValueError(f"ModelConfig.{name} must be an integer in [0, {high}] (token_dim {self.token_dim}), "
                                  f"not {v!r}")
-        if not isinstance(self.privileged_target, bool):
-            raise ValueError(f"ModelConfig.privileged_target must be True or False, not {self.privileged_target!r}")
+        for name in ("privileged_target", "perceived_target"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"ModelConfig.{name} must be True or False, not {getattr(self, name)!r}")
+        if self.privileged_target and self.perceived_target:
+            raise ValueError("ModelConfig: privileged_target and perceived_target are two versions of one input; "
+                             "choose one")
         if self.use_primitive not in (None, True, False):
             raise ValueError(f"ModelConfig.use_primitive must be None, True or False, not {self.use_primitive!r}")
 
@@ -102,6 +108,11 @@ class ModelConfig:
     def token_width(self) -> int:
         """Channels of a frozen token that the models read."""
         return self.token_dim - self.token_channels_from
+
+    @property
+    def target_channels(self) -> int:
+        """Channels per step of the gripper-to-target vector (privileged or perceived) beside S_t."""
+        return 3 if self.privileged_target or self.perceived_target else 0
 
     @property
     def ffn_hidden(self) -> int:

@@ -14,7 +14,8 @@ frame, exactly as `WaypointDataset` pads. Each stage is timed with perf_counter 
     step      the whole act() call
 A checkpoint trained with `privileged_target` (an ablation, `pivot_r.privileged`) is privileged: the harness
 calls `attach(env)`, and each step's gripper-to-target vector is read from the simulator, for the target of the
-plan's primitive whose text the parser gave.
+plan's primitive whose text the parser gave. One trained with `perceived_target` is not: the runner only names the
+object the primitive's text ends with (`localiser.target_index`), and the model reads its keypoint from the tokens.
 The stages can also be called one by one (`observe`, `predict_waypoint`, `predict_action`), which is what an
 asynchronous executor needs: the scene module at a low rate, the action module on its latest output.
 """

@@ -62,7 +62,8 @@ def sensitivity(ckpt, batches: int = 10, batch_size: int = 64, seed: int = 0, ca
     model = runner.model.eval()
     dataset = Path(facts["dataset"]["path"])
     frames = open_cache(dataset, runner.image_encoder, cache, progress=False)
-    valid = WaypointDataset(dataset, facts["waypoints"], model.cfg.history, "valid", frames, model.cfg.privileged_target)
+    valid = WaypointDataset(dataset, facts["waypoints"], model.cfg.history, "valid", frames,
+                            privileged_target=model.cfg.privileged_target)
     if valid.content_id != facts["dataset"]["content_id"]:
         raise ValueError(f"{dataset} is not the dataset {ckpt} was trained on (content_id {valid.content_id}, "
                          f"the checkpoint's {facts['dataset']['content_id']})")

@@ -93,7 +93,8 @@ class InputStem(nn.Module):
         if self.cfg.privileged_target:
             s = torch.cat([s, batch["target_offset"].float() / privileged.SCALE_M], -1)
         if self.cfg.perceived_target:
-            offset = localiser.perceived_offset(batch["obs_tokens"], batch["target_index"], raw[..., :3], self.localiser_maps)
+            offset = localiser.perceived_offset(batch["obs_tokens"], batch["target_index"], raw[..., :3],
+                                                self.localiser_maps)
             s = torch.cat([s, offset / privileged.SCALE_M], -1)
         return self.state_mlp(s.reshape(len(s), -1))[:, None]
 

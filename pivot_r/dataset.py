@@ -121,7 +121,7 @@ class WaypointDataset(torch.utils.data.Dataset):
         self.index: list[tuple[str, int]] = []
         self.meta: dict[str, dict] = {}
         crc32 = {}
-        env = _kinematics_env() if privileged_target else None
+        env = privileged.kinematics_env() if privileged_target else None
         with _open(self.path) as (f, info):
             self.content_id = info.content_id
             for name in _names(info, demo_split):
@@ -138,10 +138,12 @@ class WaypointDataset(torch.utils.data.Dataset):
                     "actions": d["actions"],
                 }
                 if env is not None:
-                    self.meta[name]["target_offset"] = privileged.demo_target_offsets(
-                        env, d["states"], [p.target for p in d["plan"]], self.meta[name]["primitive"])
+                    _, self.meta[name]["target_offset"] = privileged.demo_targets(
+                        env, d["states"], [p.target for p in d["plan"]], self.meta[name]["primitive"], range(d["T"]))
                 crc32[name] = d["obs/rgb_crc32"]
                 self.index.extend((name, t) for t in range(d["T"]))
+        if env is not None:
+            env.close()
         self.frames = frames if frames is not None else HDF5Frames(self.path, self.content_id, crc32)
 
     def __len__(self) -> int:
@@ -167,10 +169,3 @@ class WaypointDataset(torch.utils.data.Dataset):
             "waypoint_index": m, "t": t, "demo": name, "level": meta["level"], "skill": meta["skill"],
             **({"target_offset": torch.from_numpy(meta["target_offset"][history])} if self.privileged_target else {}),
         }
-
-
-def _kinematics_env():
-    """An env whose model places every catalogue object from a stored qpos (no renderer is opened)."""
-    from .sim.env import MiniWaveEnv
-
-    return MiniWaveEnv()

@@ -54,14 +54,17 @@ def features(uv: torch.Tensor) -> torch.Tensor:
     return torch.stack([torch.ones_like(u), u, v, u * u, u * v, v * v], -1)
 
 
+def locate(uv: torch.Tensor, index: torch.Tensor, coef: torch.Tensor) -> torch.Tensor:
+    """World positions (..., 3) of objects `index` (...,) >= 0 seen at image locations `uv` (..., n, 2)."""
+    return torch.einsum("...nf,...fc->...nc", features(uv), coef[index])
+
+
 def perceived_offset(tokens: torch.Tensor, index: torch.Tensor, grip: torch.Tensor, coef: torch.Tensor) -> torch.Tensor:
     """Perceived target minus gripper (B, h, 3) in metres; zero where `index` is -1.
 
     tokens (B, h, 49, D), index (B,) long, grip (B, h, 3) the states' positions, coef (len(OBJECTS), 6, 3)."""
-    known = index >= 0
     k = index.clamp(min=0)
-    where = torch.einsum("bhf,bfc->bhc", features(keypoint_uv(tokens, k)), coef[k])
-    return (where - grip) * known[:, None, None]
+    return (locate(keypoint_uv(tokens, k), k, coef) - grip) * (index >= 0)[:, None, None]
 
 
 def fit(uv: np.ndarray, position: np.ndarray, objects: np.ndarray) -> np.ndarray:
@@ -80,31 +83,28 @@ def fit(uv: np.ndarray, position: np.ndarray, objects: np.ndarray) -> np.ndarray
 def samples(path: str | Path, names: list[str], frames, stride: int = STRIDE) -> tuple[np.ndarray, ...]:
     """(uv, true world position, object id) of the active primitive's target on every `stride`-th frame of the
     given demos whose primitive names a catalogue object; positions by forward kinematics on the stored qpos."""
-    import mujoco
-
     from . import privileged
     from .data import _open, read_demo
-    from .sim.env import MiniWaveEnv
 
-    env = MiniWaveEnv()
+    env = privileged.kinematics_env()
     uv, pos, obj = [], [], []
     with _open(Path(path)) as (f, info):
         for name in names:
             d = read_demo(Path(path), f, name, info)
             steps = np.arange(0, d["T"], stride)
-            tokens = torch.as_tensor(np.asarray(frames.read(name, steps)))
-            for j, t in enumerate(steps):
-                prim = d["plan"][int(d["primitive"][t])]
-                k = target_index(prim.text)
-                if k < 0:
-                    continue
-                env.data.qpos[:] = d["states"][t]
-                mujoco.mj_kinematics(env.model, env.data)
-                uv.append(keypoint_uv(tokens[j][None, None], torch.tensor([k]))[0, 0].numpy())
-                pos.append(privileged.target_position(env, prim.target))
-                obj.append(k)
+            index = np.array([target_index(d["plan"][int(d["primitive"][t])].text) for t in steps], np.int64)
+            steps, index = steps[index >= 0], index[index >= 0]
+            if not len(steps):
+                continue
+            tokens = torch.as_tensor(np.asarray(frames.read(name, steps)))[:, None]      # (n, 1, 49, D)
+            uv.append(keypoint_uv(tokens, torch.from_numpy(index))[:, 0].numpy())
+            pos.append(privileged.demo_targets(env, d["states"], [p.target for p in d["plan"]], d["primitive"],
+                                               steps)[0])
+            obj.append(index)
     env.close()
-    return np.array(uv, np.float32).reshape(-1, 2), np.array(pos, np.float64).reshape(-1, 3), np.array(obj, np.int64)
+    if not uv:
+        return np.zeros((0, 2), np.float32), np.zeros((0, 3)), np.zeros(0, np.int64)
+    return np.concatenate(uv).astype(np.float32), np.concatenate(pos), np.concatenate(obj)
 
 
 def fit_on_demos(path, train_names, valid_names, frames) -> tuple[np.ndarray, dict]:
@@ -114,7 +114,7 @@ def fit_on_demos(path, train_names, valid_names, frames) -> tuple[np.ndarray, di
     if valid_names:
         uv, pos, obj = samples(path, valid_names, frames, stride=1)
         if len(uv):
-            pred = torch.einsum("nf,nfc->nc", features(torch.as_tensor(uv)), torch.as_tensor(coef)[obj]).numpy()
+            pred = locate(torch.as_tensor(uv)[:, None], torch.as_tensor(obj), torch.as_tensor(coef))[:, 0].numpy()
             err = np.linalg.norm(pred - pos, axis=1)
             report.update(valid_frames=int(len(err)), median_cm=round(100 * float(np.median(err)), 2),
                           xy_median_cm=round(100 * float(np.median(np.linalg.norm((pred - pos)[:, :2], axis=1))), 2),

@@ -123,7 +123,8 @@ class PolicyRunner:
                  "text_tokens": text.to(self.device), "text_mask": mask.to(self.device)}
         if self.privileged:
             batch["target_offset"] = states[..., self.model.cfg.state_dim:]
-        batch["target_index"] = torch.tensor([localiser.target_index(primitive_text)], device=self.device)
+        if self.model.cfg.perceived_target:
+            batch["target_index"] = torch.tensor([localiser.target_index(primitive_text)], device=self.device)
         return batch
 
     @torch.no_grad()

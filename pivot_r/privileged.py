@@ -27,16 +27,27 @@ def target_position(env, target: str) -> np.ndarray:
 
 
 def target_offset(env, target: str) -> np.ndarray:
-    """Target minus grip site (3,) float32, in metres, in the env's current data."""
+    """Target minus grip site (3,) float32, in metres, in the env's current data (the live env's, in evaluation)."""
     return (target_position(env, target) - env.grip_pos()).astype(np.float32)
 
 
-def demo_target_offsets(env, qpos: np.ndarray, targets: list[str], primitive: np.ndarray) -> np.ndarray:
-    """(T, 3) offsets of a stored demo: step t's offset to the target of its primitive `targets[primitive[t]]`,
-    from forward kinematics on `qpos[t]` (the state S_t was recorded from). The env's data is overwritten."""
-    out = np.empty((len(primitive), 3), np.float32)
-    for t, p in enumerate(primitive):
+def kinematics_env():
+    """An env to place a stored qpos in: every catalogue object is in its model (no renderer is opened)."""
+    from .sim.env import MiniWaveEnv
+
+    return MiniWaveEnv()
+
+
+def demo_targets(env, qpos: np.ndarray, targets: list[str], primitive: np.ndarray, steps) -> tuple[np.ndarray, ...]:
+    """World positions and offsets (n, 3) of a stored demo's targets at `steps`: step t's target is that of its
+    primitive, `targets[primitive[t]]`, placed by forward kinematics on `qpos[t]` (the state S_t was recorded
+    from). The env's data is overwritten."""
+    steps = np.asarray(steps, np.int64)
+    positions = np.empty((len(steps), 3), np.float64)
+    offsets = np.empty((len(steps), 3), np.float32)
+    for i, t in enumerate(steps):
         env.data.qpos[:] = qpos[t]
         mujoco.mj_kinematics(env.model, env.data)
-        out[t] = target_offset(env, targets[int(p)])
-    return out
+        positions[i] = target_position(env, targets[int(primitive[t])])
+        offsets[i] = positions[i] - env.grip_pos()
+    return positions, offsets

@@ -656,6 +656,10 @@ def evaluate(policy_factory: Callable, out, config: EvalConfig | None = None, *,
                                   f"{missing[0]}); was the log edited while it ran?")
         records = [logged[j.key] for j in jobs]
         summary = summarize(records, cfg)
+        finished = _finished_summary(out / RESULTS_NAME, summary, cfg.replays) if not todo else None
+        if finished is not None:
+            # nothing was played: the summary on disk is this log's, with the timing of the run that played it
+            return finished
         summary.update({
             "policy": {"name": policy_name or getattr(policy_factory, "name", None) or policy_id, "id": policy_id,
                        "privileged": any(r["policy_privileged"] for r in records)},
@@ -680,6 +684,17 @@ def evaluate(policy_factory: Callable, out, config: EvalConfig | None = None, *,
         if threads_before is not None:
             sys.modules["torch"].set_num_threads(threads_before)
     return summary
+
+
+def _finished_summary(path: Path, summary: dict, replays: bool) -> dict | None:
+    """The results.json already at `path` if it summarises the same episodes as `summary` (a rerun over a
+    finished log, as every pipeline pass makes) and has replays if they are asked for; None otherwise."""
+    try:
+        previous = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    same = all(previous.get(k) == summary[k] for k in ("success", "per_level_skill", "episodes", "steps"))
+    return previous if same and (previous.get("replays") or not replays) else None
 
 
 # -------------------------------------------------------------------------------------------- tables

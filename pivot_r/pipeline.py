@@ -50,7 +50,9 @@ class RunConfig:
     noise_kind: str = "white"         # collect --noise-kind: white or drift (pivot_r.expert)
     encoder: str = "simclip"
     model_overrides: tuple[str, ...] = ()  # train --set KEY=VALUE for every model (a variant's change of preset)
-    pretrain_minutes: float = 30.0    # the whole run (collect ... tables) must fit 3 hours on 2 cores
+    # SimCLIP's budget in steps, not minutes, so the encoder is the same on any machine: 2,943 steps are what the
+    # first main run's 30 minutes reached here (README); the whole run (collect ... tables) must fit 3 h on 2 cores
+    pretrain_steps: int = 2943
     parser: str = "oracle"
     eval_episodes: int = 50           # per level (main table) and per variation and level (generalisation)
     eval_seed: int = 10_000
@@ -113,7 +115,7 @@ def commands(cfg: RunConfig) -> dict[str, list[list[str]]]:
                                "--seed", "0",
                                "--workers", str(cfg.workers), "--image-size", "224", "--out", str(cfg.dataset)])
     if cfg.encoder == "simclip":
-        out["pretrain"].append([*py, "pivot_r.encoders.pretrain", "--minutes", f"{cfg.pretrain_minutes:g}",
+        out["pretrain"].append([*py, "pivot_r.encoders.pretrain", "--steps", str(cfg.pretrain_steps),
                                 "--frames", "20000", "--threads", "1", "--out", str(simclip), "--resume"])
     probe = RESULTS_DIR / "encoder_probe.json"
     if not probe.exists() or cfg.encoder not in json.loads(probe.read_text()).get("encoders", {}):
@@ -196,7 +198,7 @@ def main(argv=None) -> int:
     p.add_argument("--variations", nargs="+", default=list(d.variations), choices=VARIATIONS,
                    help="evaluation conditions (seen: the main table; the rest: the generalisation table)")
     p.add_argument("--parser", default=d.parser, choices=["oracle", "grounded"])
-    p.add_argument("--pretrain-minutes", type=float, default=d.pretrain_minutes)
+    p.add_argument("--pretrain-steps", type=int, default=d.pretrain_steps, help="SimCLIP pretraining steps")
     p.add_argument("--eval-episodes", type=int, default=d.eval_episodes)
     p.add_argument("--models", nargs="+", default=list(d.models), choices=MODELS)
     p.add_argument("--train-procs", type=int, default=d.train_procs,
@@ -204,13 +206,13 @@ def main(argv=None) -> int:
     p.add_argument("--stages", nargs="+", default=list(STAGES), choices=STAGES)
     p.add_argument("--dry-run", action="store_true", help="print the commands, run nothing")
     args = p.parse_args(argv)
-    if args.eval_episodes < 1 or args.pretrain_minutes <= 0 or args.train_procs < 1 or args.noise < 0:
-        p.error("--eval-episodes and --train-procs must be >= 1, --pretrain-minutes > 0 and --noise >= 0")
+    if min(args.eval_episodes, args.pretrain_steps, args.train_procs) < 1 or args.noise < 0:
+        p.error("--eval-episodes, --pretrain-steps and --train-procs must be >= 1 and --noise >= 0")
     if "seen" not in args.variations:
         p.error("--variations must include seen: the main table, and the generalisation table's levels 2-4 of it")
     try:
         cfg = RunConfig(preset=args.preset, dataset=args.dataset and args.dataset.resolve(), parser=args.parser,
-                        pretrain_minutes=args.pretrain_minutes, eval_episodes=args.eval_episodes,
+                        pretrain_steps=args.pretrain_steps, eval_episodes=args.eval_episodes,
                         models=tuple(args.models), train_procs=args.train_procs, noise=args.noise,
                         noise_kind=args.noise_kind,
                         variations=tuple(v for v in VARIATIONS if v in args.variations), name=args.name,

@@ -8,10 +8,11 @@ sample and keeps the rest:
 
     real            the samples as they are
     state_static    the states S_{t-h+1..t} replaced by h copies of S_t: no velocity to read the last action off
+                    (a privileged target offset, part of the state, likewise)
     frames_static   the frames likewise, h copies of O_t
     other_scene     every frame taken from another sample of the batch (the batch rolled by one)
-    other_state     the states of another sample
-    other_prompt    the instruction and primitive of another sample
+    other_state     the states (and privileged target offsets) of another sample
+    other_prompt    the instruction and primitive of another sample (and the object a perceived target names)
 
 A policy that leans on an input loses accuracy without it. With one frame of history (`--set history=1`) the
 static conditions are the real samples, so they must score the same.
@@ -35,16 +36,19 @@ def perturb(batch: dict, condition: str) -> dict:
         raise ValueError(f"unknown condition {condition!r}; choose one of: {', '.join(CONDITIONS)}")
     b = dict(batch)
     other = torch.roll(torch.arange(len(b["state"])), 1)
+    # a privileged target offset belongs to the state; the perceived target's object index to the prompt
+    state = [k for k in ("state", "target_offset") if k in b]
+    prompt = [k for k in ("text_tokens", "text_mask", "target_index") if k in b]
     if condition == "state_static":
-        b["state"] = b["state"][:, -1:].expand_as(b["state"]).clone()
+        b.update({k: b[k][:, -1:].expand_as(b[k]).clone() for k in state})
     elif condition == "frames_static":
         b["obs_tokens"] = b["obs_tokens"][:, -1:].expand_as(b["obs_tokens"]).clone()
     elif condition == "other_scene":
         b["obs_tokens"] = b["obs_tokens"][other]
     elif condition == "other_state":
-        b["state"] = b["state"][other]
+        b.update({k: b[k][other] for k in state})
     elif condition == "other_prompt":
-        b["text_tokens"], b["text_mask"] = b["text_tokens"][other], b["text_mask"][other]
+        b.update({k: b[k][other] for k in prompt})
     return b
 
 

@@ -176,6 +176,11 @@ def test_resume_after_the_run_is_killed(expert_run, tmp_path):
     results = json.loads((out / RESULTS_NAME).read_text())
     assert results["resumed_episodes"] == stopped_at and results["success"] == expert_run[1]["success"]
     assert results["command"].startswith("python -m pivot_r.evaluate --policy expert")
+    # 4. once more over the finished log: nothing is played and the summary (its timing too) stays as it was
+    written = (out / RESULTS_NAME).read_bytes()
+    again = subprocess.run(_cli(out), cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
+    assert again.returncode == 0, again.stderr
+    assert (out / RESULTS_NAME).read_bytes() == written and len(episodes(out)) == 16
 
 
 def test_a_killed_worker_is_retried_with_the_same_results(expert_run, tmp_path, monkeypatch):

@@ -191,6 +191,28 @@ def test_primitive_reaches_pivot_r_but_not_the_instruction_only_baselines():
     assert torch.allclose(pivot.action_logits(batch), pivot.action_logits(padded), atol=1e-5)
 
 
+def test_action_prompt_lets_pivot_r_action_module_read_the_text_beside_a_fixed_waypoint_feature():
+    """The paper's action module reads only F_M', the frames and the states: given F_M', the text changes
+    nothing. With `action_prompt` it reads P_t too (padding still ignored), and trains."""
+    torch.manual_seed(0)
+    for flag in (False, True):
+        model = make_model("pivot_r", SMALL.override(action_prompt=flag), TOKEN_DIM, TEXT_DIM).eval()
+        batch = make_batch(model.cfg)
+        feature = model.predict_waypoint(batch)
+        other = dict(batch, text_tokens=batch["text_tokens"].clone())
+        other["text_tokens"][:, :SMALL.primitive_tokens] += 5.0
+        padded = dict(batch, text_tokens=batch["text_tokens"].clone())
+        padded["text_tokens"][~batch["text_mask"]] = 100.0
+        logits = model.action_logits(batch, feature)
+        assert torch.allclose(logits, model.action_logits(other, feature)) == (not flag)
+        assert torch.allclose(logits, model.action_logits(padded, feature), atol=1e-5)
+    model.train()
+    model(batch)["loss"].backward()
+    assert model.action_module[0].cross_attention.query.weight.grad.abs().sum() > 0
+    with pytest.raises(ValueError, match="action_prompt"):
+        SMALL.override(action_prompt=1)
+
+
 @pytest.mark.parametrize("name", MODELS)
 def test_frame_level_channels_reach_the_state_token_only_when_asked(name):
     """state_frame_channels = n: each frame's last n token channels (frame-level: the same in every token) join

@@ -49,3 +49,25 @@ def test_command_line_prints_and_writes_the_table(checkpoints, pick_cache, tmp_p
     with pytest.raises(SystemExit) as exit_:
         sens.main(["--ckpt", str(checkpoints[1]), "--batches", "0"])
     assert exit_.value.code == 2
+
+
+def test_target_inputs_move_with_the_state_and_the_prompt_they_belong_to():
+    """A privileged target offset is part of the state (frozen and swapped with it); the object a perceived
+    target names comes from the primitive, so it is swapped with the prompt; no other condition touches them."""
+    import torch
+
+    g = torch.Generator().manual_seed(0)
+    batch = {"state": torch.randn(4, 3, 7, generator=g), "target_offset": torch.randn(4, 3, 3, generator=g),
+             "target_index": torch.arange(4), "obs_tokens": torch.randn(4, 3, 49, 5, generator=g),
+             "text_tokens": torch.randn(4, 6, 8, generator=g), "text_mask": torch.ones(4, 6, dtype=torch.bool)}
+    other = torch.roll(torch.arange(4), 1)
+    static = sens.perturb(batch, "state_static")["target_offset"]
+    assert torch.equal(static, batch["target_offset"][:, -1:].expand(-1, 3, -1))
+    assert torch.equal(sens.perturb(batch, "other_state")["target_offset"], batch["target_offset"][other])
+    assert torch.equal(sens.perturb(batch, "other_prompt")["target_index"], other)
+    for condition in sens.CONDITIONS:
+        b = sens.perturb(batch, condition)
+        if condition not in ("state_static", "other_state"):
+            assert b["target_offset"] is batch["target_offset"], condition
+        if condition != "other_prompt":
+            assert b["target_index"] is batch["target_index"], condition

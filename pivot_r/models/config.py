@@ -52,6 +52,8 @@ class ModelConfig:
     use_primitive: bool | None = None  # primitive in the prompt? None: the model's own default (PIVOT-R yes,
     #                                    the baselines no, as in the paper where only PIVOT-R has a parser)
     scene_residual: bool = True     # F_M' = O_t + change: "nothing moves" is the starting guess, not zeros
+    action_prompt: bool = False     # PIVOT-R's action module also reads P_t by cross-attention (the paper's reads
+    #                                 only F_M', the frames and the states): an ablation (README)
     scene_weight: float = 1.0       # L = scene_weight * L_scene + L_act (the paper: 1)
     # ---- actions
     bins: int = 256                 # per action dimension (RT-1)
@@ -95,7 +97,7 @@ class ModelConfig:
             if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v <= high:
                 raise ValueError(f"ModelConfig.{name} must be an integer in [0, {high}] (token_dim {self.token_dim}), "
                                  f"not {v!r}")
-        for name in ("privileged_target", "perceived_target"):
+        for name in ("privileged_target", "perceived_target", "action_prompt"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"ModelConfig.{name} must be True or False, not {getattr(self, name)!r}")
         if self.privileged_target and self.perceived_target:

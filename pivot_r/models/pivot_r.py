@@ -14,7 +14,8 @@ like at the next waypoint?", reading the prompt and the recent frames by cross-a
 `scene_residual` the output is added to O_t, so predicting "no change" is where training starts. The action
 module is the light one (LA = 3 against LS = 12): its queries are only the state token and one token per
 action dimension, which read the predicted waypoint and the frames by cross-attention. Gradients of L_act
-flow into the scene module (trained jointly, as the paper's L = L_scene + L_act).
+flow into the scene module (trained jointly, as the paper's L = L_scene + L_act). With `action_prompt` (an
+ablation, not the paper's design) the action module's context also holds P_t's text tokens.
 
 Both modules can run on their own (`predict_waypoint`, `act(..., waypoint_feature=)`), as the asynchronous
 executor needs: the action module at a high rate on the latest F_M' the scene module produced.
@@ -83,10 +84,14 @@ class PIVOTR(Policy):
         h = self.cfg.history
         context = torch.cat([self.stem.frames(waypoint_feature[:, None], first_frame=h, normalised=True),
                              frames[1]], 1)
-        B = len(context)
+        B, mask = len(context), None
+        if self.cfg.action_prompt:
+            text, text_mask = self.stem.prompt(batch["text_tokens"], batch["text_mask"], self.use_primitive)
+            context = torch.cat([text, context], 1)
+            mask = torch.cat([text_mask, text_mask.new_ones(B, context.shape[1] - text.shape[1])], 1)
         x = torch.cat([self.stem.state(batch), self.action_queries[None].expand(B, -1, -1)], 1)
         for block in self.action_module:
-            x = block(x, context)
+            x = block(x, context, mask)
         return self.action_head(self.action_norm(x[:, 1:]))
 
     # --------------------------------------------------------------------------------- training

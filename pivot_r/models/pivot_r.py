@@ -60,13 +60,16 @@ class PIVOTR(Policy):
         frames = frozen(batch["obs_tokens"], self.cfg)
         return frames, self.stem.frames(frames, normalised=True)
 
+    def _with_prompt(self, batch: dict, tokens: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """[P_t's text tokens ; tokens] (B, L' + n, d) and its mask (padding False): a cross-attention context."""
+        text, text_mask = self.stem.prompt(batch["text_tokens"], batch["text_mask"], self.use_primitive)
+        return torch.cat([text, tokens], 1), torch.cat([text_mask, text_mask.new_ones(tokens.shape[:2])], 1)
+
     def predict_waypoint(self, batch: dict, frames: tuple | None = None) -> torch.Tensor:
         """F_M' (B, 49, token_width), in the layer-normalised token space of the frames."""
         h, N = self.cfg.history, self.cfg.num_tokens
         tokens, embedded = self._frames(batch) if frames is None else frames
-        text, text_mask = self.stem.prompt(batch["text_tokens"], batch["text_mask"], self.use_primitive)
-        context = torch.cat([text, embedded], 1)
-        context_mask = torch.cat([text_mask, text_mask.new_ones(len(text), h * N)], 1)
+        context, context_mask = self._with_prompt(batch, embedded)
         # queries: O_t's tokens, moved from the newest frame position (h - 1) to the future one (h)
         x = embedded[:, -N:] + (self.stem.frame_pos[h] - self.stem.frame_pos[h - 1])
         for block in self.scene_module:
@@ -86,9 +89,7 @@ class PIVOTR(Policy):
                              frames[1]], 1)
         B, mask = len(context), None
         if self.cfg.action_prompt:
-            text, text_mask = self.stem.prompt(batch["text_tokens"], batch["text_mask"], self.use_primitive)
-            context = torch.cat([text, context], 1)
-            mask = torch.cat([text_mask, text_mask.new_ones(B, context.shape[1] - text.shape[1])], 1)
+            context, mask = self._with_prompt(batch, context)
         x = torch.cat([self.stem.state(batch), self.action_queries[None].expand(B, -1, -1)], 1)
         for block in self.action_module:
             x = block(x, context, mask)

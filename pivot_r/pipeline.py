@@ -56,6 +56,10 @@ class RunConfig:
     parser: str = "oracle"
     eval_episodes: int = 50           # per level (main table) and per variation and level (generalisation)
     eval_seed: int = 10_000
+    # train --seed: the initial weights, data order and dropout of every model. One training run per model
+    # cannot separate effects of ~10 points (README, "how far one retraining moves a result"); a variant per
+    # seed (--name X-s1 --train-seed 1, ...) gives the spread
+    train_seed: int = 0
     workers: int = 2                  # evaluation processes, and torch threads of the training process
     train_procs: int = 1              # > 1: train under torchrun with that many processes (see README, Speed)
     models: tuple[str, ...] = MODELS
@@ -131,7 +135,8 @@ def commands(cfg: RunConfig) -> dict[str, list[list[str]]]:
         trainer = [*py, "pivot_r.train", "--threads", str(cfg.workers)]
     for m in cfg.models:
         out["train"].append([*trainer, "--model", m, "--preset", cfg.preset, "--dataset", str(cfg.dataset),
-                             "--image-encoder", cfg.encoder, "--out", str(cfg.ckpt(m).parent), "--resume",
+                             "--image-encoder", cfg.encoder, "--seed", str(cfg.train_seed),
+                             "--out", str(cfg.ckpt(m).parent), "--resume",
                              *[a for kv in cfg.model_overrides for a in ("--set", kv)]])
     # every model's main-table run first, then the generalisation runs: a run cut short still has a main table
     for variation, levels in [("seen", ["1", "2", "3", "4"])] + [(v, ["2", "3", "4"]) for v in cfg.variations
@@ -200,21 +205,26 @@ def main(argv=None) -> int:
     p.add_argument("--parser", default=d.parser, choices=["oracle", "grounded"])
     p.add_argument("--pretrain-steps", type=int, default=d.pretrain_steps, help="SimCLIP pretraining steps")
     p.add_argument("--eval-episodes", type=int, default=d.eval_episodes)
+    p.add_argument("--train-seed", type=int, default=d.train_seed,
+                   help="every model's training seed (weights, data order, dropout); give each seed its own --name")
     p.add_argument("--models", nargs="+", default=list(d.models), choices=MODELS)
     p.add_argument("--train-procs", type=int, default=d.train_procs,
                    help="training processes; > 1 runs torchrun (default 1 process with a thread per core)")
     p.add_argument("--stages", nargs="+", default=list(STAGES), choices=STAGES)
     p.add_argument("--dry-run", action="store_true", help="print the commands, run nothing")
     args = p.parse_args(argv)
-    if min(args.eval_episodes, args.pretrain_steps, args.train_procs) < 1 or args.noise < 0:
-        p.error("--eval-episodes, --pretrain-steps and --train-procs must be >= 1 and --noise >= 0")
+    if min(args.eval_episodes, args.pretrain_steps, args.train_procs) < 1 or min(args.noise, args.train_seed) < 0:
+        p.error("--eval-episodes, --pretrain-steps and --train-procs must be >= 1, --noise and --train-seed >= 0")
+    if args.train_seed != d.train_seed and not args.name:
+        p.error("another --train-seed is a variant of the main run: give it a --name (e.g. --name s1), so its "
+                "checkpoints do not resume the main run's")
     if "seen" not in args.variations:
         p.error("--variations must include seen: the main table, and the generalisation table's levels 2-4 of it")
     try:
         cfg = RunConfig(preset=args.preset, dataset=args.dataset and args.dataset.resolve(), parser=args.parser,
                         pretrain_steps=args.pretrain_steps, eval_episodes=args.eval_episodes,
                         models=tuple(args.models), train_procs=args.train_procs, noise=args.noise,
-                        noise_kind=args.noise_kind,
+                        noise_kind=args.noise_kind, train_seed=args.train_seed,
                         variations=tuple(v for v in VARIATIONS if v in args.variations), name=args.name,
                         model_overrides=tuple(args.model_overrides))
     except ValueError as e:

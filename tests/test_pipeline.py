@@ -143,3 +143,12 @@ def test_a_variant_can_change_the_preset_of_every_model(capsys):
     assert all(f"--dataset {Path('data/miniwave.hdf5').resolve()} " in line for line in train)  # made absolute
     cfg = pipeline.RunConfig(name="kp", model_overrides=("state_frame_channels=42",))
     assert "train --set state_frame_channels=42" in cfg.describe()
+
+
+def test_a_training_seed_is_a_named_variant_with_its_own_checkpoints(capsys):
+    assert pipeline.main(["--dry-run", "--models", "gr1", "--name", "s1", "--train-seed", "1"]) == 0
+    [train] = [line for line in capsys.readouterr().out.splitlines() if line.startswith("[pipeline] train:")]
+    assert "--seed 1 " in train and "checkpoints/cpu-s1/gr1" in train
+    assert "train_seed 1" in pipeline.RunConfig(name="s1", train_seed=1).describe()
+    with pytest.raises(SystemExit):  # without a name it would resume the main run's checkpoints
+        pipeline.main(["--dry-run", "--train-seed", "1"])

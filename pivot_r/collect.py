@@ -295,7 +295,7 @@ def collect(levels, skills, episodes: int, seed: int, out: str | Path, workers: 
     finish (another collector holds `out`, a worker died twice, an episode raised). Nothing is written
     then, nor when no episode succeeds (the summary says "written": False).
     """
-    from .data import DatasetWriter
+    from .data import DatasetWriter, content_sha256
     from .sim.env import EnvConfig
 
     levels, skills = check_arguments(levels, skills, episodes, variation, workers=workers, noise=noise,
@@ -354,6 +354,8 @@ def collect(levels, skills, episodes: int, seed: int, out: str | Path, workers: 
     elapsed = time.time() - t0
     kept = sum(v[1] for v in stats["skill"].values())
     return {"out": str(out), "written": written, "attempted": len(jobs), "kept": kept,
+            # the same seed on the same machine gives the same digest
+            "content_sha256": content_sha256(out) if written else None,
             "seconds": round(elapsed, 1), "demos_per_minute": round(60 * len(jobs) / max(elapsed, 1e-9), 1),
             "workers": workers, "mean_length": round(float(np.mean(lengths)), 1) if lengths else 0.0,
             "control_hz": control_hz,
@@ -379,6 +381,8 @@ def format_summary(summary: dict) -> str:
     where = summary["out"] if summary.get("written", True) else "nothing written"
     lines.append(f"{summary['seconds']:.0f} s, {summary['demos_per_minute']} demos/min with {summary['workers']} "
                  f"worker(s), mean length {summary['mean_length']} steps -> {where}")
+    if summary.get("content_sha256"):
+        lines.append(f"content_sha256 {summary['content_sha256']}")
     lines.append(f"kept={summary['kept']} attempted={summary['attempted']}")
     return "\n".join(lines)
 

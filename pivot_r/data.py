@@ -19,6 +19,9 @@ Layout (robomimic-like; every array is written with the fletcher32 checksum filt
         primitives (JSON), waypoint_thresholds (JSON, with the dt they were applied at), num_demos, nq,
         file_sha256 (digest of the other file attributes and the masks)
 
+`content_id` tells one collection from another; `content_sha256(path)` tells whether two files hold the same
+data (the same seed on the same machine gives the same digest; other CPUs can keep other demos).
+
 Two different "splits" exist and are named apart: the *demo split* (`demo_split`, the masks above:
 which demos train and which validate) and the *phrasing* (the instruction templates a demo was
 phrased with, the demo attribute "phrasing").
@@ -605,6 +608,24 @@ def load_demo(path: str | Path, name: str) -> dict:
     out["waypoints"] = {p: d[f"waypoints/{p}"] for p in wp.POLICIES}
     out["attrs"], out["plan"] = d["attrs"], d["plan"]
     return out
+
+
+def content_sha256(path: str | Path) -> str:
+    """A digest of what a dataset holds: the same for two collections with the same demos, in the same order and
+    split, under the same file attributes (all but the per-collection `content_id`). It combines the digests the
+    file stores (each demo's arrays, its frames by their CRC-32s, its attributes), so it reads no arrays; readers
+    check those digests against the data as they read it."""
+    path = Path(path)
+    with _open(path) as (f, info):
+        attrs = _attrs(str(path), f)
+        for key in ("content_id", "file_sha256"):
+            attrs.pop(key)
+        demos = []
+        for name in info.demos:
+            where = _where(path, name)
+            demo_attrs = _attrs(where, f["data"][name])
+            demos.append([name, *(_attr(where, demo_attrs, key, str) for key in _SIGNATURES)])
+    return _digest(attrs, {"masks": info.masks, "demos": demos})
 
 
 def read_thresholds(path: str | Path) -> tuple[wp.WaypointThresholds, float]:

@@ -167,11 +167,12 @@ class TrainingData:
     control_hz: float
     seeds: frozenset[int]   # every demo's seed, and every seed its collection attempted
     collection_seed: int | None = None  # the seed base the collection ran with, when the file records it
+    content_sha256: str | None = None   # what the file holds (data.content_sha256): the same data, the same digest
 
 
 def training_data(path, content_id: str | None = None) -> TrainingData:
     """Read the training dataset's seeds; refuse one whose content_id is not the one a checkpoint trained on."""
-    from .data import file_info, open_dataset
+    from .data import content_sha256, file_info, open_dataset
 
     path = Path(path)
     with open_dataset(path) as f:
@@ -185,7 +186,7 @@ def training_data(path, content_id: str | None = None) -> TrainingData:
     # stream; a dataset that records its collection plan gives every seed it attempted.
     seeds |= planned_seeds(info.env_config)
     return TrainingData(path, info.content_id, info.image_size, 1.0 / info.dt, frozenset(seeds),
-                        info.env_config.get("seed"))
+                        info.env_config.get("seed"), content_sha256(path))
 
 
 def refuse_training_seeds(jobs: list[EpisodeJob], data: TrainingData, base: int) -> None:
@@ -671,7 +672,8 @@ def evaluate(policy_factory: Callable, out, config: EvalConfig | None = None, *,
             "control_hz": cfg.control_hz, "image_size": cfg.image_size, "workers": cfg.workers,
             "training_seeds": cfg.training_seeds,
             "resumed_episodes": len(jobs) - len(todo), "seconds": round(time.time() - t0, 1),
-            "training_dataset": ({"path": str(trained_on.path), "content_id": trained_on.content_id}
+            "training_dataset": ({"path": str(trained_on.path), "content_id": trained_on.content_id,
+                                  "content_sha256": trained_on.content_sha256}
                                  if trained_on else None),
             "command": command, "log": str(log),
         })

@@ -144,6 +144,8 @@ def test_same_seed_gives_byte_identical_demos(tmp_path):
             for key in ("obs/rgb", "obs/state", "actions", "primitive", "light"):
                 assert fa["data"][name][key][()].tobytes() == fb["data"][name][key][()].tobytes(), (name, key)
             assert fa["data"][name].attrs["instruction"] == fb["data"][name].attrs["instruction"]
+        assert fa.attrs["content_id"] != fb.attrs["content_id"]  # two collections...
+    assert a["content_sha256"] == b["content_sha256"] == data.content_sha256(tmp_path / "b.hdf5")  # ...one content
 
 
 def test_truncated_file_names_the_file(small_dataset, tmp_path):
@@ -264,6 +266,21 @@ def test_synthetic_round_trip(synthetic):
         with pytest.raises(data.DatasetError, match="no demo split 'test'"):
             data.demo_names(f, demo_split="test")
     assert len(dataset.WaypointDataset(synthetic, demo_split="valid")) == T
+
+
+def test_content_digest_names_the_data_not_the_collection(synthetic, tmp_path):
+    again = write_synthetic(tmp_path / "again.hdf5")
+    assert data.content_sha256(again) == data.content_sha256(synthetic)
+    other = data.content_sha256(write_synthetic(tmp_path / "other.hdf5", seed=1))
+    action = data.content_sha256(tampered(synthetic, tmp_path / "action.hdf5", setitem("data/demo_1/actions", (0, 0), 0.5)))
+
+    def swap_split(f):  # the same demos, the train and valid masks swapped
+        masks = {s: f[f"mask/{s}"][()] for s in data.DEMO_SPLITS}
+        for s, other in zip(data.DEMO_SPLITS, reversed(data.DEMO_SPLITS)):
+            del f[f"mask/{s}"]
+            f.create_dataset(f"mask/{s}", data=masks[other], fletcher32=True)
+    split = data.content_sha256(tampered(synthetic, tmp_path / "split.hdf5", swap_split))
+    assert len({data.content_sha256(synthetic), other, action, split}) == 4
 
 
 def test_thresholds_follow_the_control_rate(tmp_path):

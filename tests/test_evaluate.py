@@ -207,6 +207,8 @@ def test_seeds_of_the_training_dataset_are_refused(small_dataset, tmp_path, caps
     # small_dataset was collected with --seed 3 over levels 1-2, pick and push_front, one episode each
     data = training_data(small_dataset)
     assert episode_seed(3, 1, "pick", 0) in data.seeds
+    from pivot_r.data import content_sha256
+    assert data.content_sha256 == content_sha256(small_dataset)  # what evaluation records of the training data
     with pytest.raises(ValueError, match="seeds that the training dataset .* holds"):
         evaluate(ExpertPolicy, tmp_path / "clash", levels=(1,), skills=("pick",), episodes=1, seed=3,
                  dataset=small_dataset, progress=False)

@@ -183,6 +183,12 @@ def test_frame_bank_is_seeded_and_resumes(tmp_path, tiny_bank, monkeypatch):
         fb.BankConfig(purpose="nope")
 
 
+def test_frame_bank_is_the_same_with_two_rendering_processes(tmp_path, tiny_bank):
+    cfg = fb.BankConfig(frames=24, seed=5, purpose="test", image_size=112, random_steps=16)
+    a, b = fb.load_bank(fb.build_bank(cfg, tmp_path / "two.h5", progress=False, workers=2)), fb.load_bank(tiny_bank)
+    assert np.array_equal(a.rgb, b.rgb) and a.captions == b.captions and np.array_equal(a.episode, b.episode)
+
+
 # ---------------------------------------------------------------------------------------------- the cache
 def test_cache_round_trip_into_waypoint_dataset(small_dataset, simclip_random, tmp_path):
     from pivot_r.dataset import HDF5Frames, WaypointDataset

@@ -119,11 +119,12 @@ def commands(cfg: RunConfig) -> dict[str, list[list[str]]]:
                                "--seed", "0",
                                "--workers", str(cfg.workers), "--image-size", "224", "--out", str(cfg.dataset)])
     if cfg.encoder == "simclip":
-        # the frame bank is the same with any number of rendering processes (20,000 frames took 28 min in one
-        # on a 2-core AMD EPYC); training keeps one thread, as the encoder's recorded run had
+        # every core: the stages run one at a time. The frame bank is the same with any number of rendering
+        # processes (20,000 frames: 28 min in one on a 2-core AMD EPYC, 14 in two), and two threads trained 1.7x
+        # faster than one there (2.2 against 3.7 s per step)
         out["pretrain"].append([*py, "pivot_r.encoders.pretrain", "--steps", str(cfg.pretrain_steps),
-                                "--frames", "20000", "--bank-workers", str(cfg.workers), "--threads", "1",
-                                "--out", str(simclip), "--resume"])
+                                "--frames", "20000", "--bank-workers", str(cfg.workers), "--threads",
+                                str(cfg.workers), "--out", str(simclip), "--resume"])
     probe = RESULTS_DIR / "encoder_probe.json"
     if not probe.exists() or cfg.encoder not in json.loads(probe.read_text()).get("encoders", {}):
         # (re)probe until the result holds the encoder this run trains on, not an earlier checkpoint

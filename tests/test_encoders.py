@@ -296,6 +296,32 @@ def test_tiny_pretrain_lowers_its_loss_and_resumes_exactly(tmp_path):
     assert enc(_frames(1)).shape == (1, 49, enc.dim)
 
 
+@pytest.mark.parametrize("sig", ["SIGTERM", "SIGINT"])
+def test_a_killed_pretraining_saves_and_exits_non_zero(tmp_path, sig):
+    """So that `pretrain && train` (the pipeline) never trains a policy on a half-pretrained encoder."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "enc.pt"
+    cmd = [sys.executable, "-m", "pivot_r.encoders.pretrain", "--steps", "100000", "--frames", "24", "--batch-size",
+           "8", "--heldout", "4", "--eval-every", "0.5", "--bank", str(tmp_path / "bank.h5"), "--bank-image-size", "112",
+           "--threads", "1", "--out", str(out)]
+    # started the way the pipeline's background runs are: SIGINT ignored until the process handles it itself
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
+    log = out.with_name("enc.log.csv")
+    deadline = time.time() + 180
+    while not (log.exists() and log.read_text().count("\n") >= 2) and proc.poll() is None and time.time() < deadline:
+        time.sleep(0.2)  # until training has logged a step
+    proc.send_signal(getattr(signal, sig))
+    stdout, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == 130, stderr[-2000:]
+    assert "stopped early: --resume continues" in stdout and out.exists()
+    assert out.with_name("enc.resume.pt").exists()
+
+
 # ---------------------------------------------------------------------------------------------------- probe
 def test_ridge_probe_beats_the_mean_on_a_learnable_target():
     from pivot_r.encoders.probe import KernelRidge

@@ -292,7 +292,8 @@ def pretrain(cfg: PretrainConfig, out: str | Path, resume: bool = False, bank_pa
                     "step": step, "elapsed_s": elapsed, "log": log}, state_file)
 
     stop = _Stop()
-    old_term = signal.signal(signal.SIGTERM, stop) if hasattr(signal, "SIGTERM") else None
+    # both explicitly: a process started in the background ignores SIGINT, and Ctrl-C should save too
+    old_handlers = {sig: signal.signal(sig, stop) for sig in (signal.SIGINT, signal.SIGTERM)}
     fields = ["step", "train_seconds", "loss", *LOSS_WEIGHTS, "retrieval_top1", "chance", "kp_px", "grip_cm", "img_per_s"]
     bar = tqdm(total=cfg.steps or int(budget_s), initial=min(step if cfg.steps else int(elapsed), cfg.steps or int(budget_s)),
                unit="step" if cfg.steps else "s", desc="SimCLIP pretraining", disable=not progress)
@@ -341,21 +342,22 @@ def pretrain(cfg: PretrainConfig, out: str | Path, resume: bool = False, bank_pa
             if elapsed - last_save >= cfg.save_every_s:
                 save(ev)
                 last_save = elapsed
-    except KeyboardInterrupt:
-        stop.requested = True
     finally:
         bar.close()
-        if old_term is not None:
-            signal.signal(signal.SIGTERM, old_term)
+        for sig, handler in old_handlers.items():
+            signal.signal(sig, handler)
+    # interrupted: stopped by a signal, not by a session budget; the command then exits non-zero, so nothing
+    # chained after it (the pipeline's training) runs on a half-pretrained encoder
+    ended = {"stopped_early": progress_now() < 1.0, "interrupted": stop.requested}
     if step == session_start_step and log and Path(out).exists():  # nothing trained: leave the files as they are
-        return summary(log[-1]) | {"stopped_early": progress_now() < 1.0}
+        return summary(log[-1]) | ended
     if not log or log[-1].get("step") != step:
         ev = {"step": step, "train_seconds": round(elapsed, 1), **{k: round(v, 4) for k, v in running.items()},
               **evaluate(model, bank.rgb, targets, held_idx)}
         log.append(ev)
         _append_csv(log_path(out), fields, ev)
     save(ev)
-    return summary(ev) | {"stopped_early": progress_now() < 1.0}
+    return summary(ev) | ended
 
 
 def _append_csv(path: Path, fields: list[str], row: dict) -> None:
@@ -420,7 +422,7 @@ def main(argv=None) -> int:
           f"held-out caption<->frame top-1 {100 * result['retrieval_top1']:.1f}% among {result['heldout']} "
           f"(chance {100 * result['chance']:.1f}%), keypoints {result['kp_px']:.1f} px, gripper {result['grip_cm']:.1f} cm"
           f"{' (stopped early: --resume continues)' if result['stopped_early'] else ''} -> {out}")
-    return 0
+    return 130 if result["interrupted"] else 0
 
 
 if __name__ == "__main__":

@@ -120,7 +120,7 @@ def commands(cfg: RunConfig) -> dict[str, list[list[str]]]:
                                "--workers", str(cfg.workers), "--image-size", "224", "--out", str(cfg.dataset)])
     if cfg.encoder == "simclip":
         # every core: the stages run one at a time. The frame bank is the same with any number of rendering
-        # processes (20,000 frames: 28 min in one on a 2-core AMD EPYC, 14 in two), and two threads trained 1.7x
+        # processes (on a 2-core AMD EPYC about 11 frames/s in one, 20 in two), and two threads trained 1.7x
         # faster than one there (2.2 against 3.7 s per step)
         out["pretrain"].append([*py, "pivot_r.encoders.pretrain", "--steps", str(cfg.pretrain_steps),
                                 "--frames", "20000", "--bank-workers", str(cfg.workers), "--threads",

@@ -120,8 +120,8 @@ def commands(cfg: RunConfig) -> dict[str, list[list[str]]]:
                                "--workers", str(cfg.workers), "--image-size", "224", "--out", str(cfg.dataset)])
     if cfg.encoder == "simclip":
         # every core: the stages run one at a time. The frame bank is the same with any number of rendering
-        # processes (on a 2-core AMD EPYC about 11 frames/s in one, 20 in two), and two threads trained 1.7x
-        # faster than one there (2.2 against 3.7 s per step)
+        # processes (on a 2-core AMD EPYC about 11 frames/s in one, 20 in two), and two threads trained 2.3x
+        # faster than one there (1.6 against 3.7 s per step, each measured with nothing else running)
         out["pretrain"].append([*py, "pivot_r.encoders.pretrain", "--steps", str(cfg.pretrain_steps),
                                 "--frames", "20000", "--bank-workers", str(cfg.workers), "--threads",
                                 str(cfg.workers), "--out", str(simclip), "--resume"])

@@ -615,16 +615,20 @@ def content_sha256(path: str | Path) -> str:
     split, under the same file attributes (all but the per-collection `content_id`). It combines the digests the
     file stores (each demo's arrays, its frames by their CRC-32s, its attributes), so it reads no arrays; readers
     check those digests against the data as they read it."""
-    path = Path(path)
     with _open(path) as (f, info):
-        attrs = _attrs(str(path), f)
-        for key in ("content_id", "file_sha256"):
-            attrs.pop(key)
-        demos = []
-        for name in info.demos:
-            where = _where(path, name)
-            demo_attrs = _attrs(where, f["data"][name])
-            demos.append([name, *(_attr(where, demo_attrs, key, str) for key in _SIGNATURES)])
+        return content_digest(path, f, info)
+
+
+def content_digest(path, f: h5py.File, info: FileInfo) -> str:
+    """`content_sha256` of a file already open and validated (no second open)."""
+    attrs = _attrs(str(path), f)
+    for key in ("content_id", "file_sha256"):
+        attrs.pop(key)
+    demos = []
+    for name in info.demos:
+        where = _where(path, name)
+        demo_attrs = _attrs(where, f["data"][name])
+        demos.append([name, *(_attr(where, demo_attrs, key, str) for key in _SIGNATURES)])
     return _digest(attrs, {"masks": info.masks, "demos": demos})
 
 

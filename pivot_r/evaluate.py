@@ -172,7 +172,7 @@ class TrainingData:
 
 def training_data(path, content_id: str | None = None) -> TrainingData:
     """Read the training dataset's seeds; refuse one whose content_id is not the one a checkpoint trained on."""
-    from .data import content_sha256, file_info, open_dataset
+    from .data import content_digest, file_info, open_dataset
 
     path = Path(path)
     with open_dataset(path) as f:
@@ -182,11 +182,12 @@ def training_data(path, content_id: str | None = None) -> TrainingData:
                                   f"{info.content_id}, the checkpoint's is {content_id}): it was re-collected, "
                                   "so its seeds say nothing about what the policy saw; pass the original --dataset")
         seeds = {int(f["data"][name].attrs["seed"]) for name in info.demos}
+        digest = content_digest(path, f, info)
     # Failed demos are dropped from the file, but their scenes were still seen by the collector's seed
     # stream; a dataset that records its collection plan gives every seed it attempted.
     seeds |= planned_seeds(info.env_config)
     return TrainingData(path, info.content_id, info.image_size, 1.0 / info.dt, frozenset(seeds),
-                        info.env_config.get("seed"), content_sha256(path))
+                        info.env_config.get("seed"), digest)
 
 
 def refuse_training_seeds(jobs: list[EpisodeJob], data: TrainingData, base: int) -> None:

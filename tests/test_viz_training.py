@@ -291,3 +291,20 @@ def test_ablation_frame_reads_the_committed_ablations_beside_the_main_run():
     assert frame.loc[("label_sigma", "BC-Z"), "main run mean"] == tables["label_sigma"]["one_hot"]["bcz"]["mean"]
     with pytest.raises(ValueError, match="no ablation"):
         vt.ablation_frame({})
+
+
+def test_repeat_frame_gives_each_models_spread_over_training_runs():
+    def table(**means):
+        return {"models": {m: {"mean": v, "level_1": v} for m, v in means.items()}}
+
+    frame = vt.repeat_frame({"s0": table(pivot_r=62.0, gr1=63.0), "s1": table(pivot_r=52.0, gr1=67.0),
+                             "s2": table(pivot_r=57.0)})
+    assert list(frame.index) == ["PIVOT-R", "GR-1"]
+    assert list(frame.loc["PIVOT-R"]) == [62.0, 52.0, 57.0, 3, 57.0, 52.0, 62.0]
+    gr1 = frame.loc["GR-1"]  # absent from s2: not counted
+    assert np.isnan(gr1["s2"]) and gr1["runs"] == 2 and gr1["average"] == 65.0 and gr1["lowest"] == 63.0
+    fig = vt.repeat_dots(frame)
+    assert [t.get_text() for t in fig.axes[0].get_yticklabels()] == ["PIVOT-R", "GR-1"]
+    plt.close(fig)
+    with pytest.raises(ValueError, match="no repeats"):
+        vt.repeat_frame({})

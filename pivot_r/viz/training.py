@@ -264,6 +264,36 @@ def ablation_frame(tables: Mapping[str, Mapping]) -> pd.DataFrame:
     return frame.rename(columns=COLUMN_TITLES)
 
 
+def repeat_frame(tables: Mapping[str, Mapping]) -> pd.DataFrame:
+    """Repeats of one run (other training seeds, rebuilt files) by name -> one row per model: its mean success in
+    each repeat, the number of repeats, their average, lowest and highest. A model absent from a repeat is NaN
+    there and not counted. The spread is what one training run alone cannot show."""
+    if not tables:
+        raise ValueError("no repeats given")
+    means = pd.DataFrame({name: {label(m): row["mean"] for m, row in table["models"].items()}
+                          for name, table in tables.items()}).astype(float)
+    runs = means[list(tables)]
+    return means.assign(runs=runs.count(axis=1), average=runs.mean(axis=1), lowest=runs.min(axis=1),
+                        highest=runs.max(axis=1))
+
+
+def repeat_dots(frame: pd.DataFrame, size: tuple[float, float] = (7.0, 2.6)):
+    """`repeat_frame`'s table drawn: a dot per repeat and a bar from the lowest to the highest, per model."""
+    repeats = [c for c in frame.columns if c not in ("runs", "average", "lowest", "highest")]
+    fig, ax = plt.subplots(figsize=size)
+    for y, model in enumerate(frame.index):
+        key = next((k for k, v in LABELS.items() if v == model), model)
+        row = frame.loc[model]
+        ax.plot([row["lowest"], row["highest"]], [y, y], color=color(key, y), lw=6, alpha=0.3)
+        ax.plot(row[repeats], [y] * len(repeats), "o", color=color(key, y))
+        ax.plot(row["average"], y, "|", color="black", ms=14)
+    ax.set_yticks(range(len(frame)), frame.index)
+    ax.set_xlabel("mean success over the 4 levels (%): a dot per training run, | their average")
+    ax.invert_yaxis()
+    fig.tight_layout()
+    return fig
+
+
 def paper_frame(paper: Mapping[str, Mapping[str, float]] = PAPER_MAIN) -> pd.DataFrame:
     """One of the paper's tables (PAPER_MAIN or PAPER_GENERALIZATION) as a DataFrame like `main_frame`'s."""
     rows = {label(m): dict(v) for m, v in paper.items()}

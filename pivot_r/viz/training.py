@@ -66,6 +66,11 @@ def label(model: str) -> str:
     return LABELS.get(model, model)
 
 
+def model_key(title: str) -> str:
+    """`label`'s inverse: a table row's title back to the model's key (for its colour)."""
+    return next((k for k, v in LABELS.items() if v == title), title)
+
+
 def color(model: str, i: int = 0) -> str:
     return COLORS.get(model, plt.get_cmap("tab10").colors[(i + 5) % 10])
 
@@ -272,9 +277,8 @@ def repeat_frame(tables: Mapping[str, Mapping]) -> pd.DataFrame:
         raise ValueError("no repeats given")
     means = pd.DataFrame({name: {label(m): row["mean"] for m, row in table["models"].items()}
                           for name, table in tables.items()}).astype(float)
-    runs = means[list(tables)]
-    return means.assign(runs=runs.count(axis=1), average=runs.mean(axis=1), lowest=runs.min(axis=1),
-                        highest=runs.max(axis=1))
+    return means.assign(runs=means.count(axis=1), average=means.mean(axis=1), lowest=means.min(axis=1),
+                        highest=means.max(axis=1))
 
 
 def repeat_dots(frame: pd.DataFrame, size: tuple[float, float] = (7.0, 2.6)):
@@ -282,10 +286,9 @@ def repeat_dots(frame: pd.DataFrame, size: tuple[float, float] = (7.0, 2.6)):
     repeats = [c for c in frame.columns if c not in ("runs", "average", "lowest", "highest")]
     fig, ax = plt.subplots(figsize=size)
     for y, model in enumerate(frame.index):
-        key = next((k for k, v in LABELS.items() if v == model), model)
-        row = frame.loc[model]
-        ax.plot([row["lowest"], row["highest"]], [y, y], color=color(key, y), lw=6, alpha=0.3)
-        ax.plot(row[repeats], [y] * len(repeats), "o", color=color(key, y))
+        row, c = frame.loc[model], color(model_key(model), y)
+        ax.plot([row["lowest"], row["highest"]], [y, y], color=c, lw=6, alpha=0.3)
+        ax.plot(row[repeats], [y] * len(repeats), "o", color=c)
         ax.plot(row["average"], y, "|", color="black", ms=14)
     ax.set_yticks(range(len(frame)), frame.index)
     ax.set_xlabel("mean success over the 4 levels (%): a dot per training run, | their average")
@@ -320,8 +323,7 @@ def success_bars(frames: Mapping[str, pd.DataFrame], columns: Sequence[str], tit
     bars = []
     for s, (source, df) in enumerate(frames.items()):
         for model in df.index:
-            key = next((k for k, v in LABELS.items() if v == model), model)
-            bars.append((source, s, model, key, [df.loc[model].get(c, np.nan) for c in cols]))
+            bars.append((source, s, model, model_key(model), [df.loc[model].get(c, np.nan) for c in cols]))
     if not bars:
         raise ValueError("success_bars needs at least one table with a model")
     width = 0.84 / len(bars)

@@ -166,6 +166,7 @@ class WaypointDataset(torch.utils.data.Dataset):
             "primitive": meta["plan_text"][meta["primitive"][t]],
             "action": torch.from_numpy(meta["actions"][t].copy()),                      # (7,)
             "waypoint_rgb": torch.from_numpy(np.ascontiguousarray(frames[-1])),         # (H, W, 3) uint8
+            "waypoint_position": torch.from_numpy(meta["state"][m, :3].copy()),         # (3,) gripper at M_t
             "waypoint_index": m, "t": t, "demo": name, "level": meta["level"], "skill": meta["skill"],
             **({"target_offset": torch.from_numpy(meta["target_offset"][history])} if self.privileged_target else {}),
         }

@@ -89,6 +89,7 @@ def collate(items: list[dict], prompts: PromptEncoder, device="cpu") -> dict:
         "state": torch.stack([it["state"] for it in items]).float(),
         "text_tokens": text, "text_mask": mask,
         "waypoint_tokens": torch.stack([torch.as_tensor(it["waypoint_rgb"]) for it in items]).float(),
+        "waypoint_position": torch.stack([it["waypoint_position"] for it in items]).float(),
         "action": torch.stack([it["action"] for it in items]).float(),
     }
     if "target_offset" in items[0]:

@@ -128,6 +128,7 @@ def test_torch_dataset_items(small_dataset, policy):
     thresholds, dt = data.read_thresholds(small_dataset)
     m = waypoints.label(policy, demo["primitive"], demo["obs/state"], dt, thresholds)[7]
     assert item["waypoint_index"] == m and np.array_equal(item["waypoint_rgb"].numpy(), demo["obs/rgb"][m])
+    assert np.array_equal(item["waypoint_position"].numpy(), demo["obs/state"][m, :3])  # the gripper at M_t
     assert item["primitive"] == demo["plan"][demo["primitive"][7]].text
     assert item["level"] == int(demo["attrs"]["level"]) and item["skill"] == demo["attrs"]["skill"]
 

@@ -213,6 +213,42 @@ def test_action_prompt_lets_pivot_r_action_module_read_the_text_beside_a_fixed_w
         SMALL.override(action_prompt=1)
 
 
+def test_waypoint_position_reads_where_the_gripper_will_be_from_the_predicted_waypoint_and_learns_it():
+    """With `waypoint_position`, p' is read from F_M' alone (the frames do not change it), the action module
+    sees p' minus the current position, training needs the target and adds L_position, and a few steps on
+    one batch fit p' to it."""
+    torch.manual_seed(0)
+    model = make_model("pivot_r", SMALL.override(waypoint_position=True), TOKEN_DIM, TEXT_DIM)
+    batch = make_batch(model.cfg)
+    with pytest.raises(ValueError, match="waypoint_position"):
+        model(batch)
+    batch["waypoint_position"] = torch.tensor([0.5, 0.1, 0.2]) + 0.05 * torch.randn(B, 3)
+    model.eval()
+    feature = model.predict_waypoint(batch)
+    gripper = model.waypoint_gripper(feature)
+    assert gripper.shape == (B, 3)
+    moved = dict(batch, obs_tokens=batch["obs_tokens"] + 1.0)
+    assert torch.equal(model.waypoint_gripper(feature), gripper)
+    logits = model.action_logits(moved, feature)
+    assert torch.allclose(model.action_logits(moved, feature, gripper=gripper), logits)
+    assert not torch.allclose(model.action_logits(moved, feature, gripper=gripper + 0.1), logits)
+    model.train()
+    out = model(batch)
+    assert torch.allclose(out["loss"], out["loss_scene"] + out["loss_act"] + out["loss_position"])
+    first = out["loss_position"].item()
+    optimizer = torch.optim.Adam(model.parameters(), lr=3e-3)
+    for _ in range(60):
+        optimizer.zero_grad()
+        model(batch)["loss"].backward()
+        optimizer.step()
+    assert model(batch)["loss_position"].item() < 0.2 * first
+    # the paper's PIVOT-R has no such head and no such loss
+    plain = make_model("pivot_r", SMALL, TOKEN_DIM, TEXT_DIM)
+    assert "loss_position" not in plain(batch) and not hasattr(plain, "position_head")
+    with pytest.raises(ValueError, match="waypoint_position"):
+        SMALL.override(waypoint_position="yes")
+
+
 @pytest.mark.parametrize("name", MODELS)
 def test_frame_level_channels_reach_the_state_token_only_when_asked(name):
     """state_frame_channels = n: each frame's last n token channels (frame-level: the same in every token) join

@@ -131,6 +131,22 @@ def test_every_baseline_trains_and_acts(data, model):
     assert ("loss_scene" in history[0]) == (model == "gr1")
 
 
+def test_waypoint_position_trains_validates_and_acts(data):
+    """The `waypoint_position` ablation end to end: its loss is validated on held-out demos, its checkpoint
+    records the option, and the runner acts with it."""
+    from pivot_r.policy import PolicyRunner
+
+    out = data["root"] / "waypoint_position"
+    assert tr.main(args_for(data, out, "--set", "waypoint_position=true", steps=3)) == 0
+    validated = [r for r in rows(out) if "val_loss" in r]
+    assert validated and np.isfinite(validated[-1]["val_loss_position"]) and validated[-1]["val_loss_position"] > 0
+    runner = PolicyRunner.from_checkpoint(out / "last.pt")
+    assert runner.model.cfg.waypoint_position
+    a = runner.act({"rgb": np.zeros((64, 64, 3), np.uint8), "state": np.zeros(7, np.float32)}, "pick the apple",
+                   "close to the apple")
+    assert a.shape == (7,) and np.all(np.abs(a) <= 1)
+
+
 def test_resume_continues_bit_for_bit(data):
     straight, halves = data["root"] / "straight", data["root"] / "halves"
     tr.main(args_for(data, straight, steps=8))

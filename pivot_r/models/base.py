@@ -8,6 +8,7 @@ A batch is a dict of batch-first tensors (contracts: models):
     text_mask        (B, L) bool            the rest the instruction; True on real tokens
     waypoint_tokens  (B, 49, token_dim)     training only: the scene target M_t (GR-1: the next frame)
     action           (B, 7) in [-1, 1]      training only: A_t
+    waypoint_position (B, 3)                training only, with `waypoint_position`: the gripper's position at M_t
     target_offset    (B, h, 3)              only with `privileged_target`: gripper -> primitive target (metres)
     target_index     (B,) long              the catalogue object the primitive names, or -1 (`localiser.target_index`)
 """
@@ -166,6 +167,8 @@ def check_batch(batch: dict, cfg: ModelConfig, training: bool, waypoint: bool = 
     need = ["obs_tokens", "state", "text_tokens", "text_mask"] + (["action"] if training else [])
     if training and waypoint:
         need.append("waypoint_tokens")
+    if training and cfg.waypoint_position:
+        need.append("waypoint_position")
     if cfg.privileged_target:
         need.append("target_offset")
     if cfg.perceived_target:
@@ -180,7 +183,8 @@ def check_batch(batch: dict, cfg: ModelConfig, training: bool, waypoint: bool = 
               "target_index": (B,),
               "text_mask": (B, batch["text_tokens"].shape[1]),
               "action": (B, cfg.action_dim),
-              "waypoint_tokens": (B, cfg.num_tokens, cfg.token_dim)}
+              "waypoint_tokens": (B, cfg.num_tokens, cfg.token_dim),
+              "waypoint_position": (B, 3)}
     for key in need:
         shape = tuple(batch[key].shape)
         if key == "text_tokens":

@@ -54,6 +54,9 @@ class ModelConfig:
     scene_residual: bool = True     # F_M' = O_t + change: "nothing moves" is the starting guess, not zeros
     action_prompt: bool = False     # PIVOT-R's action module also reads P_t by cross-attention (the paper's reads
     #                                 only F_M', the frames and the states): an ablation (README)
+    waypoint_position: bool = False  # PIVOT-R's scene module also reads, from F_M', where the gripper will be at the
+    #                                  waypoint; the action module gets that minus S_t's position as one more query
+    #                                  token, and L adds its error (L_position): an ablation (README)
     scene_weight: float = 1.0       # L = scene_weight * L_scene + L_act (the paper: 1)
     # ---- actions
     bins: int = 256                 # per action dimension (RT-1)
@@ -97,7 +100,7 @@ class ModelConfig:
             if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v <= high:
                 raise ValueError(f"ModelConfig.{name} must be an integer in [0, {high}] (token_dim {self.token_dim}), "
                                  f"not {v!r}")
-        for name in ("privileged_target", "perceived_target", "action_prompt"):
+        for name in ("privileged_target", "perceived_target", "action_prompt", "waypoint_position"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"ModelConfig.{name} must be True or False, not {getattr(self, name)!r}")
         if self.privileged_target and self.perceived_target:

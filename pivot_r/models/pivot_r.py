@@ -17,6 +17,13 @@ action dimension, which read the predicted waypoint and the frames by cross-atte
 flow into the scene module (trained jointly, as the paper's L = L_scene + L_act). With `action_prompt` (an
 ablation, not the paper's design) the action module's context also holds P_t's text tokens.
 
+With `waypoint_position` (an ablation, not the paper's design) one learned query reads from F_M' where the
+gripper will be at the waypoint, p' (metres, world frame), supervised by the demo's state at M_t
+(L_position, the squared error in units of 10 cm, joins L). The action module then gets p' - S_t's position
+as one more query token beside MLP(S): "how far, and which way, to the waypoint" in three numbers, instead
+of a difference it must find between 49 predicted tokens and the frames. p' is read from F_M' itself, so an
+action module running on an older F_M' (the asynchronous executor) still measures from the current state.
+
 Both modules can run on their own (`predict_waypoint`, `act(..., waypoint_feature=)`), as the asynchronous
 executor needs: the action module at a high rate on the latest F_M' the scene module produced.
 """
@@ -26,6 +33,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from ..privileged import SCALE_M
 from .base import Policy, check_batch, frozen, normalise_tokens, visible
 from .blocks import init_weights, stack
 from .config import ModelConfig
@@ -52,6 +60,13 @@ class PIVOTR(Policy):
         for m in (self.scene_module, self.scene_norm, self.scene_head, self.action_module, self.action_norm,
                   self.action_head):
             m.apply(init_weights)
+        if cfg.waypoint_position:
+            self.position_query = nn.Parameter(torch.randn(1, d) * 0.02)
+            self.position_reader = stack(1, d, cfg.heads, cfg.ffn_hidden, cfg.dropout, cross=True)
+            self.position_head = nn.Linear(d, 3)
+            self.position_token = nn.Sequential(nn.Linear(3, d), nn.GELU(), nn.Linear(d, d))
+            for m in (self.position_reader, self.position_head, self.position_token):
+                m.apply(init_weights)
 
     # ---------------------------------------------------------------------------- scene module
     def _frames(self, batch: dict) -> tuple[torch.Tensor, torch.Tensor]:
@@ -77,23 +92,40 @@ class PIVOTR(Policy):
         feature = self.scene_head(self.scene_norm(x))
         return tokens[:, -1] + feature if self.cfg.scene_residual else feature
 
+    def _embedded_waypoint(self, waypoint_feature: torch.Tensor) -> torch.Tensor:
+        """F_M' (B, 49, token_width) -> (B, 49, d) at the future frame's position h."""
+        return self.stem.frames(waypoint_feature[:, None], first_frame=self.cfg.history, normalised=True)
+
+    def waypoint_gripper(self, waypoint_feature: torch.Tensor) -> torch.Tensor:
+        """p' (B, 3): the gripper's position at the waypoint, metres, read from F_M' (`waypoint_position`).
+        The head predicts it standardised like the states' positions, so it starts at their mean."""
+        embedded = self._embedded_waypoint(waypoint_feature)
+        x = self.position_query[None].expand(len(embedded), -1, -1)
+        for block in self.position_reader:
+            x = block(x, embedded)
+        return self.stem.state_mean[:3] + self.position_head(x[:, 0]) * self.stem.state_std[:3]
+
     # --------------------------------------------------------------------------- action module
     def action_logits(self, batch: dict, waypoint_feature: torch.Tensor | None = None,
-                      frames: tuple | None = None) -> torch.Tensor:
-        """(B, 7, bins). Without `waypoint_feature` the scene module is run first."""
+                      frames: tuple | None = None, gripper: torch.Tensor | None = None) -> torch.Tensor:
+        """(B, 7, bins). Without `waypoint_feature` the scene module is run first; with `waypoint_position`,
+        `gripper` is p' (`waypoint_gripper` of that feature when not given)."""
         frames = self._frames(batch) if frames is None else frames
         if waypoint_feature is None:
             waypoint_feature = self.predict_waypoint(batch, frames)
-        h = self.cfg.history
-        context = torch.cat([self.stem.frames(waypoint_feature[:, None], first_frame=h, normalised=True),
-                             frames[1]], 1)
+        context = torch.cat([self._embedded_waypoint(waypoint_feature), frames[1]], 1)
         B, mask = len(context), None
         if self.cfg.action_prompt:
             context, mask = self._with_prompt(batch, context)
-        x = torch.cat([self.stem.state(batch), self.action_queries[None].expand(B, -1, -1)], 1)
+        queries = [self.stem.state(batch)]
+        if self.cfg.waypoint_position:
+            gripper = self.waypoint_gripper(waypoint_feature) if gripper is None else gripper
+            to_waypoint = (gripper - batch["state"][:, -1, :3].float()) / SCALE_M
+            queries.append(self.position_token(to_waypoint)[:, None])
+        x = torch.cat([*queries, self.action_queries[None].expand(B, -1, -1)], 1)
         for block in self.action_module:
             x = block(x, context, mask)
-        return self.action_head(self.action_norm(x[:, 1:]))
+        return self.action_head(self.action_norm(x[:, -self.cfg.action_dim:]))
 
     # --------------------------------------------------------------------------------- training
     def forward(self, batch: dict) -> dict:
@@ -101,8 +133,13 @@ class PIVOTR(Policy):
         frames = self._frames(batch)
         feature = self.predict_waypoint(batch, frames)
         loss_scene = scene_loss(feature, visible(batch["waypoint_tokens"], self.cfg))
-        loss_act = self.action_loss(self.action_logits(batch, feature, frames), batch["action"])
-        return {"loss": self.cfg.scene_weight * loss_scene + loss_act, "loss_act": loss_act, "loss_scene": loss_scene}
+        gripper = self.waypoint_gripper(feature) if self.cfg.waypoint_position else None
+        loss_act = self.action_loss(self.action_logits(batch, feature, frames, gripper), batch["action"])
+        out = {"loss": self.cfg.scene_weight * loss_scene + loss_act, "loss_act": loss_act, "loss_scene": loss_scene}
+        if gripper is not None:
+            out["loss_position"] = F.mse_loss(gripper / SCALE_M, batch["waypoint_position"].float() / SCALE_M)
+            out["loss"] = out["loss"] + out["loss_position"]
+        return out
 
     @torch.no_grad()
     def act(self, batch: dict, waypoint_feature: torch.Tensor | None = None) -> torch.Tensor:

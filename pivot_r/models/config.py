@@ -54,9 +54,9 @@ class ModelConfig:
     scene_residual: bool = True     # F_M' = O_t + change: "nothing moves" is the starting guess, not zeros
     action_prompt: bool = False     # PIVOT-R's action module also reads P_t by cross-attention (the paper's reads
     #                                 only F_M', the frames and the states): an ablation (README)
-    waypoint_position: bool = False  # PIVOT-R's scene module also reads, from F_M', where the gripper will be at the
-    #                                  waypoint; the action module gets that minus S_t's position as one more query
-    #                                  token, and L adds its error (L_position): an ablation (README)
+    waypoint_position: bool = False  # PIVOT-R only (the baselines ignore it): read from F_M' where the gripper will
+    #                                  be at the waypoint; the action module gets that minus S_t's position as one
+    #                                  more query token, and L adds its error (L_position): an ablation (README)
     scene_weight: float = 1.0       # L = scene_weight * L_scene + L_act (the paper: 1)
     # ---- actions
     bins: int = 256                 # per action dimension (RT-1)

@@ -97,9 +97,12 @@ class PIVOTR(Policy):
         return self.stem.frames(waypoint_feature[:, None], first_frame=self.cfg.history, normalised=True)
 
     def waypoint_gripper(self, waypoint_feature: torch.Tensor) -> torch.Tensor:
-        """p' (B, 3): the gripper's position at the waypoint, metres, read from F_M' (`waypoint_position`).
-        The head predicts it standardised like the states' positions, so it starts at their mean."""
-        embedded = self._embedded_waypoint(waypoint_feature)
+        """p' (B, 3): the gripper's position at the waypoint, metres, read from F_M' (`waypoint_position`)."""
+        return self._read_gripper(self._embedded_waypoint(waypoint_feature))
+
+    def _read_gripper(self, embedded: torch.Tensor) -> torch.Tensor:
+        """p' from the embedded F_M' (B, 49, d). The head predicts it standardised like the states' positions,
+        so it starts at their mean."""
         x = self.position_query[None].expand(len(embedded), -1, -1)
         for block in self.position_reader:
             x = block(x, embedded)
@@ -110,22 +113,28 @@ class PIVOTR(Policy):
                       frames: tuple | None = None, gripper: torch.Tensor | None = None) -> torch.Tensor:
         """(B, 7, bins). Without `waypoint_feature` the scene module is run first; with `waypoint_position`,
         `gripper` is p' (`waypoint_gripper` of that feature when not given)."""
+        return self._act(batch, waypoint_feature, frames, gripper)[0]
+
+    def _act(self, batch: dict, waypoint_feature: torch.Tensor | None, frames: tuple | None,
+             gripper: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """(action logits, p' or None): F_M' is embedded once for both the action module and p'."""
         frames = self._frames(batch) if frames is None else frames
         if waypoint_feature is None:
             waypoint_feature = self.predict_waypoint(batch, frames)
-        context = torch.cat([self._embedded_waypoint(waypoint_feature), frames[1]], 1)
+        embedded = self._embedded_waypoint(waypoint_feature)
+        context = torch.cat([embedded, frames[1]], 1)
         B, mask = len(context), None
         if self.cfg.action_prompt:
             context, mask = self._with_prompt(batch, context)
         queries = [self.stem.state(batch)]
         if self.cfg.waypoint_position:
-            gripper = self.waypoint_gripper(waypoint_feature) if gripper is None else gripper
+            gripper = self._read_gripper(embedded) if gripper is None else gripper
             to_waypoint = (gripper - batch["state"][:, -1, :3].float()) / SCALE_M
             queries.append(self.position_token(to_waypoint)[:, None])
         x = torch.cat([*queries, self.action_queries[None].expand(B, -1, -1)], 1)
         for block in self.action_module:
             x = block(x, context, mask)
-        return self.action_head(self.action_norm(x[:, -self.cfg.action_dim:]))
+        return self.action_head(self.action_norm(x[:, -self.cfg.action_dim:])), gripper
 
     # --------------------------------------------------------------------------------- training
     def forward(self, batch: dict) -> dict:
@@ -133,8 +142,8 @@ class PIVOTR(Policy):
         frames = self._frames(batch)
         feature = self.predict_waypoint(batch, frames)
         loss_scene = scene_loss(feature, visible(batch["waypoint_tokens"], self.cfg))
-        gripper = self.waypoint_gripper(feature) if self.cfg.waypoint_position else None
-        loss_act = self.action_loss(self.action_logits(batch, feature, frames, gripper), batch["action"])
+        logits, gripper = self._act(batch, feature, frames, None)
+        loss_act = self.action_loss(logits, batch["action"])
         out = {"loss": self.cfg.scene_weight * loss_scene + loss_act, "loss_act": loss_act, "loss_scene": loss_scene}
         if gripper is not None:
             out["loss_position"] = F.mse_loss(gripper / SCALE_M, batch["waypoint_position"].float() / SCALE_M)

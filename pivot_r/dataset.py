@@ -149,6 +149,11 @@ class WaypointDataset(torch.utils.data.Dataset):
     def __len__(self) -> int:
         return len(self.index)
 
+    def primitive_at(self, name: str, t: int) -> str:
+        """The text of demo `name`'s current primitive at frame t (frame 0's before the demo starts)."""
+        meta = self.meta[name]
+        return meta["plan_text"][meta["primitive"][max(t, 0)]]
+
     def __getitem__(self, i: int) -> dict:
         name, t = self.index[i]
         meta = self.meta[name]
@@ -163,7 +168,7 @@ class WaypointDataset(torch.utils.data.Dataset):
             "state": torch.from_numpy(np.ascontiguousarray(meta["state"][history])),    # (h, 7)
             "history_index": torch.from_numpy(history),                                 # (h,) frames of rgb
             "instruction": meta["instruction"],
-            "primitive": meta["plan_text"][meta["primitive"][t]],
+            "primitive": self.primitive_at(name, t),
             "action": torch.from_numpy(meta["actions"][t].copy()),                      # (7,)
             "waypoint_rgb": torch.from_numpy(np.ascontiguousarray(frames[-1])),         # (H, W, 3) uint8
             "waypoint_position": torch.from_numpy(meta["state"][m, :3].copy()),         # (3,) gripper at M_t

@@ -14,7 +14,9 @@ What one run does
   refuses (ValueError, before anything starts) any episode whose seed the policy's training dataset holds: the
   seeds of its demos, and every seed its collection attempted. `--training-seeds` does the opposite, a diagnostic
   of fit rather than generalisation: it replays the training demos' own scenes (the collection's seed base, the
-  training phrasings), and the table builders refuse such a run.
+  training phrasings), and the table builders refuse such a run. `--push-ready-cm` is a diagnostic too: the
+  env's close to (push) completes within that distance of where the push starts, not the expert's 0.8 cm, so
+  the oracle names the push sooner (does a policy wait for the primitive to change?).
 * Each step (the sync executor of DESIGN §11): the parser reads `Observation.from_env(obs, info, history)`
   and names the current primitive; its text goes to `policy.act(obs, instruction, primitive_text)`; the
   action goes to the env, which runs at the checkpoint's control rate. The policy's, the simulator's
@@ -63,6 +65,7 @@ from tqdm import tqdm
 from .atomic import write_json
 from .collect import CollectError, OutputLock, check_arguments, episode_seed, planned_seeds, worker_count
 from .config import smoke_or
+from .sim import progress
 from .sim.skills import LEVELS, SKILLS
 from .workpool import OrderedPool, PoolError
 
@@ -98,6 +101,8 @@ class EvalConfig:
     phrasing: str = PHRASING          # "train": the training templates, a diagnostic (tables refuse it)
     replays: bool = False
     training_seeds: bool = False      # the training demos' own scenes: a diagnostic of fit (tables refuse it)
+    push_ready_m: float | None = None  # the env's close to (push) tolerance, which the oracle's primitive follows,
+    #                                    instead of the expert's 8 mm: a diagnostic (tables refuse it)
 
     def __post_init__(self):
         from .vlm import PARSERS
@@ -121,6 +126,10 @@ class EvalConfig:
         object.__setattr__(self, "skills", tuple(skills))
         object.__setattr__(self, "episodes", int(self.episodes))
         object.__setattr__(self, "control_hz", float(self.control_hz))
+        if self.push_ready_m is not None and not (isinstance(self.push_ready_m, (int, float))
+                                                  and 0 < self.push_ready_m <= 0.1):
+            raise ValueError(f"--push-ready-cm must be in (0, 10] (push_ready_m in metres), not push_ready_m="
+                             f"{self.push_ready_m!r}")
 
     def identity(self, policy_id: str) -> dict:
         """The log header: what makes two runs' episode results interchangeable."""
@@ -128,7 +137,8 @@ class EvalConfig:
                 "seed": int(self.seed), "phrasing": self.phrasing, "control_hz": self.control_hz,
                 "image_size": int(self.image_size), "executor": "sync",
                 # only when set, so the logs written before this field existed still resume
-                **({"training_seeds": True} if self.training_seeds else {})}
+                **({"training_seeds": True} if self.training_seeds else {}),
+                **({"push_ready_m": self.push_ready_m} if self.push_ready_m is not None else {})}
 
 
 @dataclass(frozen=True)
@@ -379,8 +389,9 @@ class EpisodeRunner:
         from .vlm import make_parser
 
         self.settings = settings
+        loosened = {"push_ready_m": settings["push_ready_m"]} if settings.get("push_ready_m") else {}
         self.env = MiniWaveEnv(image_size=settings["image_size"], control_hz=settings["control_hz"],
-                               phrasing=settings["phrasing"])
+                               phrasing=settings["phrasing"], **loosened)
         self.parser = make_parser(settings["parser"])
         self.policy = settings["policy_factory"]()
         self.privileged = bool(getattr(self.policy, "privileged", False))
@@ -405,6 +416,7 @@ class EpisodeRunner:
         ms = {k: [] for k in TIMING_KEYS}
         history, text, failures, errors, first_error = [], "", 0, 0, None
         furthest = info["primitive_index"]
+        closest = math.inf  # the hand's nearest approach to the target (progress.hand_offset), metres
         qpos = [env.data.qpos.copy()] if record_qpos else None
         done = False
         while not done:
@@ -427,6 +439,9 @@ class EpisodeRunner:
             ms["policy"].append(_ms(t2 - t1))
             ms["sim"].append(_ms(t3 - t2))
             furthest = max(furthest, info["primitive_index"])
+            offset = progress.hand_offset(env)
+            if offset is not None:
+                closest = min(closest, math.hypot(*offset))
             if record_qpos:
                 qpos.append(env.data.qpos.copy())
             done = terminated or truncated
@@ -438,7 +453,12 @@ class EpisodeRunner:
             "parser_errors": errors, "parser_error": first_error, "policy_privileged": self.privileged,
             # where the episode got to (privileged progress, for the failure analysis of notebook 05)
             "final_primitive": info["primitive"].text, "furthest_primitive": int(furthest),
-            "plan_length": len(info["plan"]), "seconds": round(time.perf_counter() - start, 3), "ms": ms,
+            "plan_length": len(info["plan"]),
+            # where the hand ended and how near it came (cm; progress.hand_offset says in which frame)
+            "hand_offset_cm": None if offset is None else [round(100 * x, 1) for x in offset],
+            "closest_cm": None if offset is None else round(100 * closest, 1),
+            "final_yaw_deg": round(math.degrees(float(obs["state"][5])), 1),
+            "seconds": round(time.perf_counter() - start, 3), "ms": ms,
             "policy_timings": {k: [round(float(x), 3) for x in v[marks.get(k, 0):]] for k, v in timings.items()},
         }
         return record, qpos
@@ -637,7 +657,7 @@ def evaluate(policy_factory: Callable, out, config: EvalConfig | None = None, *,
         workers = worker_count(cfg.workers, len(todo)) if todo else 0
         settings = {"image_size": cfg.image_size, "control_hz": cfg.control_hz, "parser": cfg.parser,
                     "variation": cfg.variation, "phrasing": cfg.phrasing, "policy_factory": policy_factory,
-                    "log": str(log),
+                    "log": str(log), "push_ready_m": cfg.push_ready_m,
                     # one thread per episode runner, however many workers: the policies are small (a second
                     # thread saves little), and two threads on a core another job holds made a step 60x slower
                     "torch_threads": 1}
@@ -671,7 +691,7 @@ def evaluate(policy_factory: Callable, out, config: EvalConfig | None = None, *,
             "variation": cfg.variation, "phrasing": cfg.phrasing, "executor": "sync", "seed": cfg.seed,
             "levels": list(cfg.levels), "skills": list(cfg.skills), "episodes_per_level": cfg.episodes,
             "control_hz": cfg.control_hz, "image_size": cfg.image_size, "workers": cfg.workers,
-            "training_seeds": cfg.training_seeds,
+            "training_seeds": cfg.training_seeds, "push_ready_m": cfg.push_ready_m,
             "resumed_episodes": len(jobs) - len(todo), "seconds": round(time.time() - t0, 1),
             "training_dataset": ({"path": str(trained_on.path), "content_id": trained_on.content_id,
                                   "content_sha256": trained_on.content_sha256}
@@ -734,6 +754,9 @@ def _table_header(summaries) -> dict:
     replayed = [s.get("command") or "a run" for s in summaries if s.get("training_seeds")]
     if replayed:
         raise ValueError(f"a table is of held-out scenes; {replayed[0]} replayed the training seeds")
+    loosened = [s.get("command") or "a run" for s in summaries if s.get("push_ready_m") is not None]
+    if loosened:
+        raise ValueError(f"a table is of the env's own progress checks; {loosened[0]} loosened close to (push)")
     parsers = {(s["parser"]["name"], s["parser"]["privileged"]) for s in summaries}
     if len(parsers) != 1:
         raise ValueError(f"one table, one parser: these runs used {sorted(p for p, _ in parsers)}")
@@ -841,6 +864,9 @@ def _arg_parser() -> argparse.ArgumentParser:
     p.add_argument("--training-seeds", action="store_true",
                    help="replay the training demos' own scenes instead (the collection's seeds): does the policy fit "
                         "what it was taught? A diagnostic; tables refuse it")
+    p.add_argument("--push-ready-cm", type=float,
+                   help="a diagnostic: close to (push) completes, and the oracle names the push, with the hand this "
+                        "close to the push's line and height instead of the expert's 0.8 cm (tables refuse it)")
     p.add_argument("--workers", type=int, default=1, help="worker processes (capped at the episodes and the cores)")
     p.add_argument("--out", required=True, help="folder for episodes.jsonl, results.json and replays")
     p.add_argument("--replays", action="store_true", help="MeshCat HTML replays of one success and one failure")
@@ -904,7 +930,8 @@ def main(argv=None) -> int:
         config = EvalConfig(levels=tuple(args.levels), skills=tuple(skills), episodes=args.episodes,
                             parser=args.parser, variation=args.variation, seed=seed, workers=args.workers,
                             control_hz=kwargs.pop("control_hz"), image_size=kwargs.pop("image_size"),
-                            phrasing=phrasing, replays=args.replays, training_seeds=args.training_seeds)
+                            phrasing=phrasing, replays=args.replays, training_seeds=args.training_seeds,
+                            push_ready_m=None if args.push_ready_cm is None else args.push_ready_cm / 100)
         if data is not None:  # checked here too, so a clash is a usage error (exit 2) before anything starts
             check_seeds(make_episode_jobs(config.levels, config.skills, config.episodes, config.seed), data, config)
         if args.ckpt:  # fail now, not in every worker, when the runtime policy is missing

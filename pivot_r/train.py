@@ -98,6 +98,15 @@ def collate(items: list[dict], prompts: PromptEncoder, device="cpu") -> dict:
     return {k: v.to(device) for k, v in batch.items()}
 
 
+def lag_primitives(items: list[dict], dataset, max_lag: int) -> None:
+    """`ModelConfig.primitive_lag`: give each item the primitive text of a frame 0..max_lag steps earlier (uniform,
+    from torch's generator, which the training loop seeds per step). Only P_t changes: the action and the
+    waypoint stay those of frame t, so a stale "close to" with the hand already behind the object is taught
+    to push."""
+    for item, lag in zip(items, torch.randint(0, max_lag + 1, (len(items),)).tolist()):
+        item["primitive"] = dataset.primitive_at(item["demo"], item["t"] - lag)
+
+
 class MemoryFrames:
     """Every frame of the given demos read from another frame source once and kept in memory (fp16 tokens):
     a training step then costs no file reads."""
@@ -373,7 +382,10 @@ def train(args) -> dict:
             if step >= cfg.steps:
                 break
             torch.manual_seed(step_seed(args.seed, step, dist.rank))
-            batch = collate([train_set[i] for i in order[b * per_rank:(b + 1) * per_rank]], prompts, device)
+            items = [train_set[i] for i in order[b * per_rank:(b + 1) * per_rank]]
+            if cfg.primitive_lag:
+                lag_primitives(items, train_set, cfg.primitive_lag)
+            batch = collate(items, prompts, device)
             for group in optimizer.param_groups:
                 group["lr"] = learning_rate(step, cfg)
             with autocast(precision, device):

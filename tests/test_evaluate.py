@@ -6,6 +6,7 @@ scored when collecting) and the all-zero action (a lower bound), so the harness 
 from __future__ import annotations
 
 import json
+import math
 import os
 import signal
 import subprocess
@@ -72,6 +73,10 @@ def test_results_shape(expert_run, zero_run):
     for r in records:
         assert {"seed", "level", "skill", "instruction", "success", "steps", "parser_failures"} <= set(r)
         assert r["steps"] == len(r["ms"]["policy"]) and r["parser_failures"] == 0
+        door = r["skill"] in ("open_door", "close_door")  # where the hand ended, w.r.t. the target (none: the door)
+        assert (r["hand_offset_cm"] is None) == door == (r["closest_cm"] is None)
+        if not door:
+            assert len(r["hand_offset_cm"]) == 3 and 0 <= r["closest_cm"] <= math.hypot(*r["hand_offset_cm"]) + 0.1
 
 
 def test_the_harness_tells_the_expert_from_zeros(expert_run, zero_run):
@@ -317,6 +322,37 @@ def test_training_phrasings_are_a_diagnostic_that_no_table_takes(expert_run, tmp
         evaluate(ExpertPolicy, expert_run[0], phrasing="train", **SMALL)
     with pytest.raises(ValueError, match="phrasing"):
         EvalConfig(phrasing="casual")
+
+
+def test_a_looser_push_tolerance_is_a_diagnostic_that_no_table_takes(expert_run, tmp_path):
+    """--push-ready-cm: the env (so the oracle) calls close to (push) done sooner; the run says so, its log is
+    not another run's, and no table takes it."""
+    from pivot_r.expert import Expert
+    from pivot_r.sim.env import MiniWaveEnv
+
+    def approach_steps(env):
+        obs, info = env.reset(seed=7, options={"skill": "push_front", "level": 1})
+        expert = Expert(env)
+        expert.reset()
+        n = 0
+        while info["primitive"].name == "close to":
+            action, _ = expert.act()
+            *_, info = env.step(action)
+            n += 1
+        return n
+
+    strict, loose = MiniWaveEnv(render_obs=False), MiniWaveEnv(render_obs=False, push_ready_m=0.03)
+    try:
+        assert approach_steps(loose) < approach_steps(strict)
+    finally:
+        strict.close(), loose.close()
+    s = evaluate(ZeroPolicy, tmp_path / "loose", push_ready_m=0.03, levels=(1,), skills=("push_front",),
+                 episodes=1, image_size=64, progress=False)
+    assert s["push_ready_m"] == 0.03
+    with pytest.raises(ValueError, match="loosened close to"):
+        main_table({"expert": expert_run[1], "loose": s}, preset="smoke", command="x")
+    with pytest.raises(ValueError, match="push-ready-cm"):
+        EvalConfig(push_ready_m=0.5)
 
 
 def test_grounded_parser_runs_in_the_loop(tmp_path):

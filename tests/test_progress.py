@@ -52,3 +52,30 @@ def test_progress_reaches_the_last_primitive_when_the_skill_succeeds(fast_env):
         labels, reported, info = progress.expert_rollout(fast_env, 21, {"skill": skill, "level": 2})
         assert info["success"], skill
         assert info["primitive_index"] == len(info["plan"]) - 1, (skill, info["primitive"])
+
+
+
+def test_hand_offset_is_measured_from_the_push_start_in_the_push_frame(fast_env):
+    """For a push: the hand starts above the start (up > 0), the offset is ~0 where the expert's approach ends
+    (close to -> push), and pushing moves the hand along the push (along grows, across stays small).
+    Elsewhere it is hand minus object; for the door there is none."""
+    env = fast_env
+    obs, info = env.reset(seed=5, options={"skill": "push_aside", "level": 1})
+    assert progress.hand_offset(env)[2] > 0.05
+    expert = Expert(env)
+    expert.reset()
+    while info["primitive"].name == "close to":
+        action, _ = expert.act()
+        *_, info = env.step(action)
+    ready = np.array(progress.hand_offset(env))
+    assert np.all(np.abs(ready) < progress.BEHIND_M), ready
+    for _ in range(15):
+        action, _ = expert.act()
+        *_, info = env.step(action)
+    along, across, _ = progress.hand_offset(env)
+    assert along > ready[0] + 0.01 and abs(across) < progress.BEHIND_M
+
+    env.reset(seed=5, options={"skill": "pick", "level": 1})
+    assert np.allclose(progress.hand_offset(env), env.grip_pos() - env.object_pose(env.task.target)[0])
+    env.reset(seed=5, options={"skill": "open_door", "level": 1})
+    assert progress.hand_offset(env) is None

@@ -147,6 +147,41 @@ def test_waypoint_position_trains_validates_and_acts(data):
     assert a.shape == (7,) and np.all(np.abs(a) <= 1)
 
 
+def test_primitive_lag_shows_an_earlier_frames_primitive_and_is_seeded(data):
+    """`primitive_lag`: P_t is the primitive of a frame 0..lag steps back, never a later one; the action stays
+    frame t's; the draw follows torch's seed (so a resumed run draws the same)."""
+    from pivot_r.dataset import WaypointDataset
+
+    ds = WaypointDataset(data["dataset"], history=3, demo_split="train")
+    name = next(iter(ds.meta))
+    primitive = ds.meta[name]["primitive"]
+    switch = int(np.flatnonzero(np.diff(primitive))[0]) + 1      # the first frame of the second primitive
+    items = [ds[ds.index.index((name, switch))] for _ in range(64)]
+    action = items[0]["action"].clone()
+
+    def lagged(seed, lag):
+        copies = [dict(it) for it in items]
+        torch.manual_seed(seed)
+        tr.lag_primitives(copies, ds, lag)
+        return [it["primitive"] for it in copies]
+
+    plan = ds.meta[name]["plan_text"]
+    texts = lagged(0, 5)
+    assert set(texts) == {plan[primitive[switch - 1]], plan[primitive[switch]]}  # stale or current, never later
+    assert lagged(0, 5) == texts and lagged(1, 5) != texts
+    assert set(lagged(0, 0)) == {plan[primitive[switch]]}
+    assert torch.equal(items[0]["action"], action)
+    assert ds.primitive_at(name, -3) == plan[primitive[0]]
+    with pytest.raises(ValueError, match="primitive_lag"):
+        PRESETS["cpu"].override(primitive_lag=-1)
+
+
+def test_training_with_primitive_lag_records_it(data):
+    out = data["root"] / "primitive_lag"
+    assert tr.main(args_for(data, out, "--set", "primitive_lag=4", steps=2)) == 0
+    assert torch.load(out / "last.pt", weights_only=True)["preset"]["primitive_lag"] == 4
+
+
 def test_resume_continues_bit_for_bit(data):
     straight, halves = data["root"] / "straight", data["root"] / "halves"
     tr.main(args_for(data, straight, steps=8))

@@ -58,6 +58,10 @@ class ModelConfig:
     #                                  be at the waypoint; the action module gets that minus S_t's position as one
     #                                  more query token, and L adds its error (L_position): an ablation (README)
     scene_weight: float = 1.0       # L = scene_weight * L_scene + L_act (the paper: 1)
+    primitive_lag: int = 0          # training only: each sample's P_t names the primitive of a frame up to this many
+    #                                 steps back (uniform), as a slow parser delivers it to the asynchronous
+    #                                 executor, so the model must see in O_t and S_t that a primitive is done
+    #                                 rather than wait for its text to change: an ablation (README)
     # ---- actions
     bins: int = 256                 # per action dimension (RT-1)
     bin_kind: str = "uniform"       # "uniform" width (RT-1) or "quantile" (equal mass per bin)
@@ -95,7 +99,8 @@ class ModelConfig:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not low <= v <= high:
                 raise ValueError(f"ModelConfig.{name} must be a number in [{low}, {high}], not {v!r}")
-        for name, high in (("state_frame_channels", self.token_dim), ("token_channels_from", self.token_dim - 1)):
+        for name, high in (("primitive_lag", 1000), ("state_frame_channels", self.token_dim),
+                           ("token_channels_from", self.token_dim - 1)):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v <= high:
                 raise ValueError(f"ModelConfig.{name} must be an integer in [0, {high}] (token_dim {self.token_dim}), "

@@ -49,10 +49,13 @@ class EnvConfig:
     wrist_camera: bool = False      # add obs["rgb_wrist"]
     render_obs: bool = True         # False skips rendering (obs["rgb"] is black): for benchmarks only
     phrasing: str = "train"         # instruction phrasings: "train" templates or held-out "test" ones
+    push_ready_m: float = progress.IN_LINE_M  # close to (push) is done with the hand this close to the push's line
+    #                                           and height: the expert's tolerance (evaluate --push-ready-cm
+    #                                           loosens it for a diagnostic; collect and tables keep it)
     time_limits: dict = field(default_factory=lambda: {s.name: s.time_limit_s for s in skill_registry.REGISTRY})
 
     def __post_init__(self):
-        for name in ("control_hz", "timestep", "max_speed", "max_turn_rate"):
+        for name in ("control_hz", "timestep", "max_speed", "max_turn_rate", "push_ready_m"):
             v = getattr(self, name)
             if isinstance(v, bool) or not (isinstance(v, numbers.Real) and np.isfinite(v) and v > 0):
                 raise ValueError(f"EnvConfig.{name} must be a finite number > 0, not {v!r}")

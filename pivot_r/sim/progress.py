@@ -72,11 +72,32 @@ def _behind(env, m, name: str, direction: str, knock: bool) -> bool:
     pushed object slides a little sideways, and a tipping one drops its centre."""
     d = PUSH_DIRECTIONS[direction]
     pushing = float((m.target.pos - m.target.start)[:2] @ d) > PUSH_BEGUN_M or m.target.tilt > TIP_BEGUN_DEG
-    tol = BEHIND_M if pushing else IN_LINE_M
+    tol = BEHIND_M if pushing else env.cfg.push_ready_m  # IN_LINE_M unless an evaluation diagnostic loosens it
     rel = env.grip_pos() - push_start(env, name, direction, knock)
     along, across = float(rel[:2] @ d), float(abs(rel[0] * d[1] - rel[1] * d[0]))
     rise = 0.3 * max(along, 0.0) + (0.1 if pushing else 0.0) if knock else 0.0  # the knocking hand follows the top up
     return bool(-tol < along < PUSH_STANDOFF_M + BEHIND_M and across < tol and -tol < rel[2] < tol + rise)
+
+
+def hand_offset(env) -> tuple[float, float, float] | None:
+    """Where the hand is w.r.t. the task's target (metres), for telling how a rollout failed.
+
+    For a push (front, aside, knock over): from where the push starts (`push_start`), in the push's frame:
+    (along the push, across it with the push's left positive, up). A hand on the wrong side of the object
+    has `across` or `along` near twice the object's radius plus the standoff; a stalled approach has all
+    three small but not within the close-to tolerances. Otherwise the hand minus the object, world (x, y, z).
+    None when the target is the door."""
+    task = env.task
+    if task.target == "door":
+        return None
+    skill = skills.get(task.skill)
+    if skill.push_direction is None:
+        rel = env.grip_pos() - env.object_pose(task.target)[0]
+        return float(rel[0]), float(rel[1]), float(rel[2])
+    direction = skill.push_direction(task.direction)
+    d = PUSH_DIRECTIONS[direction]
+    rel = env.grip_pos() - push_start(env, task.target, direction, skill.push_high)
+    return float(rel[:2] @ d), float(d[0] * rel[1] - d[1] * rel[0]), float(rel[2])
 
 
 def _carried_high(env, name: str, m) -> bool:

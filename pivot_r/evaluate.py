@@ -377,6 +377,9 @@ def open_log(path, header: dict) -> dict[str, dict]:
 
 
 # ------------------------------------------------------------------------------------ running episodes
+STILL_M = 0.001  # a hand that moves less than this in a step stands still (episode records' still_steps)
+
+
 def _ms(seconds: float) -> float:
     return round(1000.0 * seconds, 3)
 
@@ -417,6 +420,7 @@ class EpisodeRunner:
         history, text, failures, errors, first_error = [], "", 0, 0, None
         furthest = info["primitive_index"]
         closest = math.inf  # the hand's nearest approach to the target (progress.hand_offset), metres
+        hand, still = env.grip_pos(), 0  # still: the steps since the hand last moved 1 mm in one step
         qpos = [env.data.qpos.copy()] if record_qpos else None
         done = False
         while not done:
@@ -440,6 +444,8 @@ class EpisodeRunner:
             ms["sim"].append(_ms(t3 - t2))
             furthest = max(furthest, info["primitive_index"])
             offset = progress.hand_offset(env)
+            moved = float(np.linalg.norm(env.grip_pos() - hand))
+            hand, still = env.grip_pos(), (still + 1 if moved < STILL_M else 0)
             if offset is not None:
                 closest = min(closest, math.hypot(*offset))
             if record_qpos:
@@ -448,7 +454,7 @@ class EpisodeRunner:
         record = {
             "key": job.key, "level": job.level, "skill": job.skill, "episode": job.episode, "seed": job.seed,
             "variation": self.settings["variation"], "phrasing": self.settings["phrasing"],
-            "instruction": info["instruction"], "target": info["target"],
+            "instruction": info["instruction"], "target": info["target"], "direction": info["direction"],
             "success": bool(info["success"]), "steps": int(info["steps"]), "parser_failures": failures,
             "parser_errors": errors, "parser_error": first_error, "policy_privileged": self.privileged,
             # where the episode got to (privileged progress, for the failure analysis of notebook 05)
@@ -457,7 +463,7 @@ class EpisodeRunner:
             # where the hand ended and how near it came (cm; progress.hand_offset says in which frame)
             "hand_offset_cm": None if offset is None else [round(100 * x, 1) for x in offset],
             "closest_cm": None if offset is None else round(100 * closest, 1),
-            "final_yaw_deg": round(math.degrees(float(obs["state"][5])), 1),
+            "final_yaw_deg": round(math.degrees(float(obs["state"][5])), 1), "still_steps": still,
             "seconds": round(time.perf_counter() - start, 3), "ms": ms,
             "policy_timings": {k: [round(float(x), 3) for x in v[marks.get(k, 0):]] for k, v in timings.items()},
         }

@@ -75,6 +75,7 @@ def test_results_shape(expert_run, zero_run):
         assert r["steps"] == len(r["ms"]["policy"]) and r["parser_failures"] == 0
         door = r["skill"] in ("open_door", "close_door")  # where the hand ended, w.r.t. the target (none: the door)
         assert (r["hand_offset_cm"] is None) == door == (r["closest_cm"] is None)
+        assert 0 <= r["still_steps"] <= r["steps"] and (r["direction"] is not None) == (r["skill"] == "push_aside")
         if not door:
             assert len(r["hand_offset_cm"]) == 3 and 0 <= r["closest_cm"] <= math.hypot(*r["hand_offset_cm"]) + 0.1
 

@@ -230,6 +230,31 @@ def test_per_skill_and_failure_tables(evaluations):
         vt.stopped_at({**pick[0], "furthest_primitive": 7})
 
 
+def test_approach_failures_tell_a_stall_a_freeze_and_a_wrong_turn(tmp_path):
+    """The still arm fails every approach far from its target and ends still; a record that came within 1 cm
+    counts as near, one whose hand is turned 90 degrees off the push's yaw as turned for another push."""
+    from pivot_r.evaluate import evaluate
+    from pivot_r.expert_policy import ZeroPolicy
+
+    out = tmp_path / "zeros"
+    evaluate(ZeroPolicy, out, levels=(1,), skills=("pick", "push_front", "open_door"), episodes=3, image_size=64,
+             progress=False)
+    records = vt.read_episodes(out)
+    table = vt.approach_failures(records)
+    assert set(table.index) == {"pick", "push_front"}  # the door has no object target
+    assert (table["failed at close to"] == 1).all() and (table["came within 2.5 cm"] == 0).all()
+    assert (table["ended still"] == 1).all()
+    assert table.loc["push_front", "turned for another push"] == 0 and pd.isna(table.loc["pick", "turned for another push"])
+    front = next(r for r in records if r["skill"] == "push_front")
+    assert table.loc["push_front", "closest cm"] == front["closest_cm"] > 2.5
+    near = {**front, "closest_cm": 1.0, "still_steps": 0}
+    turned = {**front, "final_yaw_deg": front["final_yaw_deg"] + 90}
+    table = vt.approach_failures([near, turned])
+    assert table.loc["push_front"].to_dict() == {"failed at close to": 2, "came within 2.5 cm": 1, "ended still": 1,
+                                                  "turned for another push": 1, "closest cm": (1.0 + front["closest_cm"]) / 2}
+    assert vt.approach_failures([{**front, "success": True}]).empty
+
+
 def test_frame_strip_renders_the_recorded_states(env):
     from pivot_r.expert import Expert
 

@@ -418,6 +418,41 @@ def failure_table(records: Sequence[Mapping]) -> pd.DataFrame:
     return table
 
 
+def approach_failures(records: Sequence[Mapping], near_cm: float = 2.5, still_steps: int = 10) -> pd.DataFrame:
+    """How the failures that never finished the first primitive, *close to*, ended, from episode records
+    (evaluate's `closest_cm`, `still_steps`, `final_yaw_deg`, `direction`), per skill with an object target:
+    - *came within near_cm*: the hand got that close to the target (for a push, to where the push starts) and
+      the primitive still did not change (its check asks for 8-12 mm);
+    - *ended still*: the hand stood still for the last `still_steps` steps or more, however far away;
+    - *turned for another push* (pushes only): the final yaw is more than 45 degrees from the push's, as for
+      the push the other way.
+    `closest cm` is the median of the nearest approach."""
+    from ..sim import skills as sk
+
+    rows = {}
+    for r in records:
+        if r["success"] or int(r["furthest_primitive"]) != 0 or r["target"] == "door":
+            continue
+        if r.get("closest_cm") is None:
+            raise ValueError(f"episode {r.get('key')}: no closest_cm (its log predates it): evaluate again")
+        skill = sk.get(r["skill"])
+        row = rows.setdefault(r["skill"], {"failed at close to": 0, f"came within {near_cm:g} cm": 0,
+                                           "ended still": 0, "turned for another push": None, "closest cm": []})
+        row["failed at close to"] += 1
+        row[f"came within {near_cm:g} cm"] += int(r["closest_cm"] <= near_cm)
+        row["ended still"] += int(r["still_steps"] >= still_steps)
+        if skill.push_direction is not None:
+            d = sk.PUSH_DIRECTIONS[skill.push_direction(r["direction"])]
+            yaw_error = (r["final_yaw_deg"] - np.degrees(np.arctan2(d[1], d[0])) + 180) % 360 - 180
+            row["turned for another push"] = (row["turned for another push"] or 0) + int(abs(yaw_error) > 45)
+        row["closest cm"].append(r["closest_cm"])
+    for row in rows.values():
+        row["closest cm"] = float(np.median(row["closest cm"]))
+    table = pd.DataFrame.from_dict(rows, orient="index")
+    table.index.name = "skill"
+    return table
+
+
 def read_episodes(run) -> list[dict]:
     """The episode records of an evaluation folder (its episodes.jsonl), in log order."""
     from ..evaluate import LOG_NAME, read_log

@@ -449,6 +449,8 @@ def approach_failures(records: Sequence[Mapping], near_cm: float = 2.5, still_st
     for row in rows.values():
         row["closest cm"] = float(np.median(row["closest cm"]))
     table = pd.DataFrame.from_dict(rows, orient="index")
+    if len(table):
+        table["turned for another push"] = table["turned for another push"].astype("Int64")  # blank off the pushes
     table.index.name = "skill"
     return table
 

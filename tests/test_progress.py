@@ -54,7 +54,6 @@ def test_progress_reaches_the_last_primitive_when_the_skill_succeeds(fast_env):
         assert info["primitive_index"] == len(info["plan"]) - 1, (skill, info["primitive"])
 
 
-
 def test_hand_offset_is_measured_from_the_push_start_in_the_push_frame(fast_env):
     """For a push: the hand starts above the start (up > 0), the offset is ~0 where the expert's approach ends
     (close to -> push), and pushing moves the hand along the push (along grows, across stays small).

@@ -244,14 +244,16 @@ def test_approach_failures_tell_a_stall_a_freeze_and_a_wrong_turn(tmp_path):
     assert set(table.index) == {"pick", "push_front"}  # the door has no object target
     assert (table["failed at close to"] == 1).all() and (table["came within 2.5 cm"] == 0).all()
     assert (table["ended still"] == 1).all()
-    assert table.loc["push_front", "turned for another push"] == 0 and pd.isna(table.loc["pick", "turned for another push"])
+    column = table["turned for another push"]
+    assert column["push_front"] == 0 and pd.isna(column["pick"])  # blank where the skill is no push
     front = next(r for r in records if r["skill"] == "push_front")
     assert table.loc["push_front", "closest cm"] == front["closest_cm"] > 2.5
     near = {**front, "closest_cm": 1.0, "still_steps": 0}
     turned = {**front, "final_yaw_deg": front["final_yaw_deg"] + 90}
     table = vt.approach_failures([near, turned])
-    assert table.loc["push_front"].to_dict() == {"failed at close to": 2, "came within 2.5 cm": 1, "ended still": 1,
-                                                  "turned for another push": 1, "closest cm": (1.0 + front["closest_cm"]) / 2}
+    assert table.loc["push_front"].to_dict() == {
+        "failed at close to": 2, "came within 2.5 cm": 1, "ended still": 1, "turned for another push": 1,
+        "closest cm": (1.0 + front["closest_cm"]) / 2}
     assert vt.approach_failures([{**front, "success": True}]).empty
 
 

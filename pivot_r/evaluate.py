@@ -443,9 +443,9 @@ class EpisodeRunner:
             ms["policy"].append(_ms(t2 - t1))
             ms["sim"].append(_ms(t3 - t2))
             furthest = max(furthest, info["primitive_index"])
-            offset = progress.hand_offset(env)
-            moved = float(np.linalg.norm(env.grip_pos() - hand))
-            hand, still = env.grip_pos(), (still + 1 if moved < STILL_M else 0)
+            offset, grip = progress.hand_offset(env), env.grip_pos()
+            still = still + 1 if np.linalg.norm(grip - hand) < STILL_M else 0
+            hand = grip
             if offset is not None:
                 closest = min(closest, math.hypot(*offset))
             if record_qpos:

@@ -289,8 +289,7 @@ class Expert:
     def _close_to_push(self, prim: prims.Primitive):
         push = next(p for p in self.plan if p.name == "push")  # start behind, w.r.t. the push
         goal = progress.push_start(self.env, prim.target, push.direction, skills.get(self.env.task.skill).push_high)
-        d = self._push_dir(push)
-        yaw = float(np.arctan2(d[1], d[0]))  # the closed fingers' wide side faces the push
+        yaw = skills.push_yaw(push.direction)
         travel = max(self.env.tallest_top(), goal[2]) + self.cfg.clearance
         yield from self._approach(goal, yaw, CLOSED, travel)
 

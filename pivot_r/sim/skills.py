@@ -70,6 +70,12 @@ PUSH_DIRECTIONS = {"front": np.array([1.0, 0.0]), "back": np.array([-1.0, 0.0]),
                    "left": np.array([0.0, 1.0]), "right": np.array([0.0, -1.0])}
 
 
+def push_yaw(direction: str) -> float:
+    """The hand's yaw (rad) for a push that way: the closed fingers' wide side faces the push."""
+    d = PUSH_DIRECTIONS[direction]
+    return float(np.arctan2(d[1], d[0]))
+
+
 def _pick_success(m: Measurement) -> bool:
     return m.target.pos[2] - m.target.rest_z >= LIFT_M
 

@@ -442,8 +442,8 @@ def approach_failures(records: Sequence[Mapping], near_cm: float = 2.5, still_st
         row[f"came within {near_cm:g} cm"] += int(r["closest_cm"] <= near_cm)
         row["ended still"] += int(r["still_steps"] >= still_steps)
         if skill.push_direction is not None:
-            d = sk.PUSH_DIRECTIONS[skill.push_direction(r["direction"])]
-            yaw_error = (r["final_yaw_deg"] - np.degrees(np.arctan2(d[1], d[0])) + 180) % 360 - 180
+            push = np.degrees(sk.push_yaw(skill.push_direction(r["direction"])))
+            yaw_error = (r["final_yaw_deg"] - push + 180) % 360 - 180
             row["turned for another push"] = (row["turned for another push"] or 0) + int(abs(yaw_error) > 45)
         row["closest cm"].append(r["closest_cm"])
     for row in rows.values():

@@ -76,6 +76,10 @@ PHRASING = "test"      # evaluation instructions: the held-out templates, not th
 DEFAULT_SEED = 10_000  # the evaluation seed base; collection defaults to 0 (and overlaps are refused anyway)
 VARIATION_NAMES = ("seen", "unseen_table", "changing_light", "more_distractors")
 TIMING_KEYS = ("policy", "sim", "parser")
+# what results.json keeps of every episode (column by column), so its failures can be analysed where the episode
+# log, which is not committed, is not there (viz.training.read_episodes)
+OUTCOME_KEYS = ("key", "level", "skill", "seed", "target", "direction", "success", "steps", "furthest_primitive",
+                "hand_offset_cm", "closest_cm", "still_steps", "final_yaw_deg")
 # Fields of an episode record that depend on the machine, not on the episode: left out of comparisons.
 TIMING_FIELDS = ("ms", "policy_timings", "seconds")
 
@@ -550,7 +554,8 @@ def summarize(records: list[dict], cfg: EvalConfig) -> dict:
             "ms_per_step": ms, "episodes": len(records), "steps": sum(r["steps"] for r in records),
             "parser_failures": sum(r["parser_failures"] for r in records),
             "parser_errors": sum(r["parser_errors"] for r in records),
-            "first_parser_error": next((r["parser_error"] for r in records if r["parser_error"]), None)}
+            "first_parser_error": next((r["parser_error"] for r in records if r["parser_error"]), None),
+            "outcomes": {k: [r.get(k) for r in records] for k in OUTCOME_KEYS}}
 
 
 def format_summary(summary: dict) -> str:
@@ -717,13 +722,19 @@ def evaluate(policy_factory: Callable, out, config: EvalConfig | None = None, *,
 
 def _finished_summary(path: Path, summary: dict, replays: bool) -> dict | None:
     """The results.json already at `path` if it summarises the same episodes as `summary` (a rerun over a
-    finished log, as every pipeline pass makes) and has replays if they are asked for; None otherwise."""
+    finished log, as every pipeline pass makes) and has replays if they are asked for; None otherwise. One
+    written before results.json kept the episodes' outcomes gains them, from the same log."""
     try:
         previous = json.loads(path.read_text())
     except (OSError, ValueError):
         return None
     same = all(previous.get(k) == summary[k] for k in ("success", "per_level_skill", "episodes", "steps"))
-    return previous if same and (previous.get("replays") or not replays) else None
+    if not same or (replays and not previous.get("replays")):
+        return None
+    if "outcomes" not in previous:
+        previous["outcomes"] = summary["outcomes"]
+        write_json(path, previous, indent=2)
+    return previous
 
 
 # -------------------------------------------------------------------------------------------- tables

@@ -18,9 +18,9 @@ import pytest
 
 from pivot_r import workpool
 from pivot_r.collect import OutputLock, episode_seed
-from pivot_r.evaluate import (LOG_NAME, RESULTS_NAME, TIMING_FIELDS, EvalConfig, EvaluationError, evaluate,
-                              generalization_table, main, main_table, make_episode_jobs, open_log, read_log,
-                              training_data)
+from pivot_r.evaluate import (LOG_NAME, OUTCOME_KEYS, RESULTS_NAME, TIMING_FIELDS, EvalConfig, EvaluationError,
+                              evaluate, generalization_table, main, main_table, make_episode_jobs, open_log,
+                              read_log, training_data)
 from pivot_r.expert_policy import ExpertPolicy, ZeroPolicy
 from pivot_r.sim.skills import SKILLS
 
@@ -78,6 +78,21 @@ def test_results_shape(expert_run, zero_run):
         assert 0 <= r["still_steps"] <= r["steps"] and (r["direction"] is not None) == (r["skill"] == "push_aside")
         if not door:
             assert len(r["hand_offset_cm"]) == 3 and 0 <= r["closest_cm"] <= math.hypot(*r["hand_offset_cm"]) + 0.1
+    # results.json keeps every episode's outcome, column by column, in the log's order
+    assert s["outcomes"] == {k: [r.get(k) for r in records] for k in OUTCOME_KEYS}
+
+
+def test_a_results_file_from_before_the_outcomes_gains_them_from_its_log(zero_run, tmp_path):
+    import shutil
+
+    source, summary = zero_run
+    out = tmp_path / "older"
+    shutil.copytree(source, out)
+    older = {k: v for k, v in summary.items() if k != "outcomes"}
+    (out / RESULTS_NAME).write_text(json.dumps(older))
+    again = evaluate(ZeroPolicy, out, workers=1, replays=True, skills=ZERO_SKILLS, **{**SMALL, "episodes": 4})
+    assert again == json.loads((out / RESULTS_NAME).read_text()) == json.loads(json.dumps(summary))
+    assert again["seconds"] == summary["seconds"]  # nothing was played again: the run's own timing stays
 
 
 def test_the_harness_tells_the_expert_from_zeros(expert_run, zero_run):

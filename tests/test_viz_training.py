@@ -230,6 +230,25 @@ def test_per_skill_and_failure_tables(evaluations):
         vt.stopped_at({**pick[0], "furthest_primitive": 7})
 
 
+def test_committed_results_alone_give_the_same_failure_tables(evaluations, tmp_path):
+    """Episode logs are not committed: results.json keeps each episode's outcome, and the tables read it."""
+    import shutil
+
+    from pivot_r.evaluate import RESULTS_NAME
+
+    source, _ = evaluations["zeros"]
+    committed = tmp_path / "committed"
+    committed.mkdir()
+    shutil.copy(source / RESULTS_NAME, committed / RESULTS_NAME)
+    logged, kept = vt.read_episodes(source), vt.read_episodes(committed)
+    assert [r["key"] for r in kept] == [r["key"] for r in logged]
+    assert vt.failure_table(kept).equals(vt.failure_table(logged))
+    assert vt.approach_failures(kept).equals(vt.approach_failures(logged))
+    (committed / RESULTS_NAME).write_text('{"success": {}}')  # a results.json from before the outcomes
+    with pytest.raises(ValueError, match="no results.json with episode outcomes"):
+        vt.read_episodes(committed)
+
+
 def test_approach_failures_tell_a_stall_a_freeze_and_a_wrong_turn(tmp_path):
     """The still arm fails every approach far from its target and ends still; a record that came within 1 cm
     counts as near, one whose hand is turned 90 degrees off the push's yaw as turned for another push."""

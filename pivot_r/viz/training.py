@@ -15,6 +15,7 @@ generalisation table), kept to be shown beside ours; nothing here measures them.
 """
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import Callable, Mapping, Sequence
 
@@ -456,15 +457,20 @@ def approach_failures(records: Sequence[Mapping], near_cm: float = 2.5, still_st
 
 
 def read_episodes(run) -> list[dict]:
-    """The episode records of an evaluation folder (its episodes.jsonl), in log order."""
-    from ..evaluate import LOG_NAME, read_log
+    """The episode records of an evaluation folder: its episodes.jsonl in log order, or where that log is not
+    there (logs are not committed), the outcome columns its results.json keeps (`evaluate.OUTCOME_KEYS`)."""
+    from ..evaluate import LOG_NAME, RESULTS_NAME, read_log
 
     path = Path(run)
-    path = path / LOG_NAME if path.is_dir() else path
-    if not path.is_file():
-        raise ValueError(f"{run}: no evaluation log there")
-    _, records, _ = read_log(path)
-    return list(records.values())
+    log = path / LOG_NAME if path.is_dir() else path
+    if log.is_file():
+        _, records, _ = read_log(log)
+        return list(records.values())
+    results = path / RESULTS_NAME if path.is_dir() else path.with_name(RESULTS_NAME)
+    outcomes = json.loads(results.read_text()).get("outcomes") if results.is_file() else None
+    if not outcomes:
+        raise ValueError(f"{run}: no evaluation log there, and no results.json with episode outcomes")
+    return [dict(zip(outcomes, row)) for row in zip(*outcomes.values())]
 
 
 def frame_strip(env, qpos: Sequence[np.ndarray], count: int = 6, cameras: Sequence[str] = ("overview",),

@@ -270,6 +270,12 @@ def train(args) -> dict:
     precision = resolve_precision(args.precision, device)
     torch.set_num_threads(args.threads or max(1, _cores() // dist.world))
     cfg0 = _preset(args)
+    if cfg0.perceived_target and args.image_encoder.split(":")[0] != "simclip":
+        # the localiser reads SimCLIP's keypoint channels; another encoder's last channels would be read as if
+        # they were keypoints, silently
+        raise SystemExit(f"perceived_target (on in the cpu preset) reads SimCLIP's keypoints, which "
+                         f"{args.image_encoder} has none of: use --image-encoder simclip, or --set "
+                         "perceived_target=false for the paper's inputs")
     waypoints = args.waypoints or model_class(args.model).default_waypoints
     dataset_path = Path(args.dataset)
     out = Path(args.out)

@@ -321,6 +321,18 @@ def test_presets_and_the_paper_size():
         ModelConfig.from_dict({**paper.to_dict(), "layers": 3})
 
 
+def test_every_model_of_the_cpu_preset_runs_on_the_benchmarks_batch():
+    from pivot_r.bench.model import synthetic_batch
+
+    cpu = PRESETS["cpu"]  # with the perceived target: the batch must name each sample's target object
+    for name in MODELS:
+        model = make_model(name, cpu, cpu.token_dim, cpu.text_dim).eval()
+        batch = synthetic_batch(model.cfg, 2)
+        with torch.no_grad():
+            assert model.act(batch).shape == (2, 7)
+            assert torch.isfinite(model(batch)["loss"])
+
+
 def test_frozen_inputs_are_normalised_so_the_scene_loss_does_not_depend_on_token_scale():
     torch.manual_seed(0)
     model = make_model("pivot_r", SMALL, TOKEN_DIM, TEXT_DIM).eval()

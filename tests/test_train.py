@@ -176,6 +176,14 @@ def test_primitive_lag_shows_an_earlier_frames_primitive_and_is_seeded(data):
         PRESETS["cpu"].override(primitive_lag=-1)
 
 
+def test_the_perceived_target_refuses_an_encoder_without_keypoints(data):
+    args = args_for(data, data["root"] / "no_keypoints", "--set", "perceived_target=true", steps=1)
+    args[args.index(ENCODER)] = "openclip:ViT-B-32:random"
+    with pytest.raises(SystemExit, match="SimCLIP's keypoints"):
+        tr.main(args)
+    assert not (data["root"] / "no_keypoints" / "last.pt").exists()
+
+
 def test_training_with_primitive_lag_records_it(data):
     out = data["root"] / "primitive_lag"
     assert tr.main(args_for(data, out, "--set", "primitive_lag=4", steps=2)) == 0

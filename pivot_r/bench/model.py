@@ -28,6 +28,7 @@ from pathlib import Path
 import torch
 
 from .. import config
+from ..encoders.frames import OBJECTS
 
 ENCODERS = {"cpu": ("simclip", "simclip:random"), "paper": ("openclip:ViT-B-32:random",)}
 TEXT_LENGTH = 16 + 14   # primitive positions + a typical instruction in MiniLM tokens
@@ -54,7 +55,9 @@ def synthetic_batch(cfg, batch: int, seed: int = 0) -> dict:
             "state": torch.randn(batch, cfg.history, cfg.state_dim, generator=g),
             "text_tokens": torch.randn(batch, TEXT_LENGTH, cfg.text_dim, generator=g), "text_mask": mask,
             "waypoint_tokens": torch.randn(batch, cfg.num_tokens, cfg.token_dim, generator=g),
-            "action": torch.rand(batch, cfg.action_dim, generator=g) * 2 - 1}
+            "action": torch.rand(batch, cfg.action_dim, generator=g) * 2 - 1,
+            # the perceived target's object (cpu preset): a catalogue index, or -1 for the door
+            "target_index": torch.randint(-1, len(OBJECTS), (batch,), generator=g)}
 
 
 def image_encoder(preset: str):

@@ -2,7 +2,7 @@
 
     from pivot_r.models import make_model
     from pivot_r.models.config import PRESETS
-    model = make_model("pivot_r", PRESETS["cpu"], token_dim=256, text_dim=384)
+    model = make_model("pivot_r", PRESETS["cpu"], token_dim=340, text_dim=384)  # SimCLIP, MiniLM widths
     out = model(batch)              # {"loss", "loss_act", "loss_scene"}
     action = model.act(batch)       # (B, 7) in [-1, 1]
 """

@@ -2,7 +2,9 @@
 
     paper   the paper's appendix table: LS 12, LA 3, width 512, 8 heads, dropout 0.1, lr 3e-5, h = 3,
             frozen CLIP ViT-B/32 (49 patch tokens of 768-d, projected to 512; CLIP text tokens 512-d)
-    cpu     sized so the four models train in about an hour on two CPU cores (README: the measurement)
+    cpu     sized so the four models train in about an hour on two CPU cores (README: the measurement), with
+            two declared deviations: the perceived target and primitive_lag (below; README, "The cpu preset's two
+            deviations")
     smoke   seconds: for tests and PIVOT_R_SMOKE=1 notebooks
 
 One config serves all four models (PIVOT-R and the three baselines), so "the same budget" is literally the
@@ -152,9 +154,17 @@ PAPER = ModelConfig()
 # than overfit, and dropout costs a tenth of a CPU training step.
 # One-hot bin targets, as RT-1 and the paper. Soft ones (--set label_sigma=0.02) helped PIVOT-R learn one skill
 # from 800 demos, but did not change the full run's four models beyond noise (README, "Soft bin targets").
+# Two declared deviations from the paper's inputs, each chosen by an ablation (README, "The cpu preset's two
+# deviations"); --set perceived_target=false --set primitive_lag=0 gives the paper's inputs back:
+#  - perceived_target: every model also reads where the primitive's target is, from SimCLIP's own keypoint of it.
+#    On the paper's inputs alone the four models picked in 1 of 112 held-out episodes and moved near in 0 of 96:
+#    an encoder pretrained for 30 CPU minutes is no web-scale CLIP.
+#  - primitive_lag=10: trained on primitive texts up to 1 s stale, PIVOT-R no longer waits at a finished primitive
+#    for its text to change (at test time it changes only once the primitive is done). Training only.
 CPU = ModelConfig(
     scene_layers=4, action_layers=2, d_model=128, heads=4, ffn_mult=2.0, dropout=0.0, history=3,
     token_dim=340, text_dim=384,    # SimCLIP tokens (256 ViT + 6 keypoint channels x 14 keypoints) and MiniLM tokens
+    perceived_target=True, primitive_lag=10,
     lr=5e-4, weight_decay=0.01, warmup_steps=300, batch_size=64, steps=5000,
     log_every=10, eval_every=500, val_batches=20, checkpoint_every=250,
 )

@@ -30,6 +30,7 @@ from pathlib import Path
 
 from .atomic import write_json
 from .config import DATA_DIR, RESULTS_DIR
+from .waypoints import POLICIES
 
 MODELS = ("pivot_r", "rt1", "bcz", "gr1")
 VARIATIONS = ("seen", "unseen_table", "changing_light", "more_distractors")
@@ -50,6 +51,9 @@ class RunConfig:
     noise_kind: str = "white"         # collect --noise-kind: white or drift (pivot_r.expert)
     encoder: str = "simclip"
     model_overrides: tuple[str, ...] = ()  # train --set KEY=VALUE for every model (a variant's change of preset)
+    # train --waypoints for every model: the scene module's target frames (the paper's ablation: "next" against
+    # the primitive-completion frames); empty keeps each model's own (PIVOT-R pac+rsc, GR-1 next)
+    waypoints: str = ""
     # SimCLIP's budget in steps, not minutes, so the encoder is the same on any machine: 2,943 steps are what the
     # first main run's 30 minutes reached here (README); the whole run (collect ... tables) must fit 3 h on 2 cores
     pretrain_steps: int = 2943
@@ -141,6 +145,7 @@ def commands(cfg: RunConfig) -> dict[str, list[list[str]]]:
         out["train"].append([*trainer, "--model", m, "--preset", cfg.preset, "--dataset", str(cfg.dataset),
                              "--image-encoder", cfg.encoder, "--seed", str(cfg.train_seed),
                              "--out", str(cfg.ckpt(m).parent), "--resume",
+                             *(["--waypoints", cfg.waypoints] if cfg.waypoints else []),
                              *[a for kv in cfg.model_overrides for a in ("--set", kv)]])
     # every model's main-table run first, then the generalisation runs: a run cut short still has a main table
     for variation, levels in [("seen", ["1", "2", "3", "4"])] + [(v, ["2", "3", "4"]) for v in cfg.variations
@@ -204,6 +209,8 @@ def main(argv=None) -> int:
                         "while travelling to something)")
     p.add_argument("--set", dest="model_overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="a preset field for every model's training (train --set), e.g. label_sigma=0.02")
+    p.add_argument("--waypoints", default=d.waypoints or None, choices=POLICIES,
+                   help="every model's waypoint policy (train --waypoints); default each model's own")
     p.add_argument("--variations", nargs="+", default=list(d.variations), choices=VARIATIONS,
                    help="evaluation conditions (seen: the main table; the rest: the generalisation table)")
     p.add_argument("--parser", default=d.parser, choices=["oracle", "grounded"])
@@ -222,6 +229,9 @@ def main(argv=None) -> int:
     if args.train_seed != d.train_seed and not args.name:
         p.error("another --train-seed is a variant of the main run: give it a --name (e.g. --name s1), so its "
                 "checkpoints do not resume the main run's")
+    if args.waypoints and not args.name:
+        p.error("another --waypoints is a variant of the main run: give it a --name (e.g. --name next-frame), so "
+                "its checkpoints do not resume the main run's")
     if "seen" not in args.variations:
         p.error("--variations must include seen: the main table, and the generalisation table's levels 2-4 of it")
     try:
@@ -230,7 +240,7 @@ def main(argv=None) -> int:
                         models=tuple(args.models), train_procs=args.train_procs, noise=args.noise,
                         noise_kind=args.noise_kind, train_seed=args.train_seed,
                         variations=tuple(v for v in VARIATIONS if v in args.variations), name=args.name,
-                        model_overrides=tuple(args.model_overrides))
+                        model_overrides=tuple(args.model_overrides), waypoints=args.waypoints or "")
     except ValueError as e:
         p.error(str(e))
     command = "python -m pivot_r.pipeline " + " ".join(sys.argv[1:] if argv is None else argv)

@@ -152,3 +152,14 @@ def test_a_training_seed_is_a_named_variant_with_its_own_checkpoints(capsys):
     assert "train_seed 1" in pipeline.RunConfig(name="s1", train_seed=1).describe()
     with pytest.raises(SystemExit):  # without a name it would resume the main run's checkpoints
         pipeline.main(["--dry-run", "--train-seed", "1"])
+
+
+def test_a_waypoint_policy_is_a_named_variant_passed_to_training(capsys):
+    assert pipeline.main(["--dry-run", "--models", "pivot_r", "--name", "next-frame", "--waypoints", "next",
+                          "--variations", "seen"]) == 0
+    [train] = [line for line in capsys.readouterr().out.splitlines() if line.startswith("[pipeline] train:")]
+    assert "--waypoints next" in train and "checkpoints/cpu-next-frame/pivot_r" in train
+    assert "waypoints next" in pipeline.RunConfig(name="next-frame", waypoints="next").describe()
+    assert "--waypoints" not in " ".join(pipeline.commands(pipeline.RunConfig())["train"][0])  # each model's own
+    with pytest.raises(SystemExit):  # without a name it would resume the main run's checkpoints
+        pipeline.main(["--dry-run", "--waypoints", "next"])

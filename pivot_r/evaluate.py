@@ -65,6 +65,7 @@ from tqdm import tqdm
 from .atomic import write_json
 from .collect import CollectError, OutputLock, check_arguments, episode_seed, planned_seeds, worker_count
 from .config import smoke_or
+from .paired import has_outcomes, paired
 from .sim import progress
 from .sim.skills import LEVELS, SKILLS
 from .workpool import OrderedPool, PoolError
@@ -794,7 +795,13 @@ def main_table(runs: Mapping[str, object], preset: str, command: str) -> dict:
         row.update(mean=s["success"]["mean"], ms_per_step=s["ms_per_step"]["policy"]["mean"],
                    episodes_per_level=s["episodes_per_level"])
         models[name] = row
-    return {"preset": preset, **_table_header(summaries.values()), "command": command, "models": models}
+    table = {"preset": preset, **_table_header(summaries.values()), "command": command, "models": models}
+    ours = summaries.get("pivot_r")
+    if ours is not None and len(summaries) > 1 and has_outcomes(*summaries.values()):
+        # the models played the same episodes: say how many each solved that PIVOT-R did not, and the other way
+        table["paired_with_pivot_r"] = {name: paired(ours, s, "pivot_r", name) for name, s in summaries.items()
+                                        if name != "pivot_r"}
+    return table
 
 
 def ablation_table(runs: Mapping[str, object], reference: Mapping[str, object], description: str, preset: str,
@@ -813,6 +820,8 @@ def ablation_table(runs: Mapping[str, object], reference: Mapping[str, object], 
         return {m: {k: [v["successes"], v["episodes"]] for k, v in s["per_skill"].items()} for m, s in group.items()}
 
     success = [k for k in next(iter(base["models"].values())) if k.startswith("level_") or k == "mean"]
+    if has_outcomes(*runs.values(), *reference.values()):  # the change, episode by episode
+        table["paired_with_main_run"] = {m: paired(s, reference[m], "variant", "main_run") for m, s in runs.items()}
     return {"ablation": description, **table, "reference_datasets": base["training_datasets"],
             "main_run": {m: {k: row[k] for k in success} for m, row in base["models"].items()},
             "per_skill": per_skill(runs), "per_skill_main_run": per_skill(reference)}

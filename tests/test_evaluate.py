@@ -130,6 +130,16 @@ def test_tables(expert_run, zero_run):
         main_table({"expert": expert_run[1], "zeros": other}, preset="smoke", command="x")
 
 
+def test_a_table_with_pivot_r_pairs_every_other_model_with_it_episode_by_episode(expert_run):
+    s = expert_run[1]
+    worse = {**s, "outcomes": {**s["outcomes"], "success": [False] * 4 + s["outcomes"]["success"][4:]}}
+    solved = sum(s["outcomes"]["success"][:4])
+    table = main_table({"pivot_r": s, "worse": worse}, preset="smoke", command="x")
+    assert table["paired_with_pivot_r"] == {"worse": {"episodes": 16, "pivot_r_only": solved, "worse_only": 0,
+                                                      "p_value": float(f"{2 * 0.5 ** solved:.3g}")}}
+    assert "paired_with_pivot_r" not in main_table({"pivot_r": s}, preset="smoke", command="x")
+
+
 def test_same_seed_same_episodes_whatever_the_workers(expert_run, tmp_path):
     s = evaluate(ExpertPolicy, tmp_path / "w2", workers=2, **{**SMALL, "levels": (1,)})
     again = {r["key"]: outcome(r) for r in episodes(tmp_path / "w2")}

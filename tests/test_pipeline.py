@@ -121,15 +121,18 @@ def test_a_variant_table_sits_beside_the_main_run_with_per_skill_counts(tmp_path
 
     monkeypatch.setattr(pipeline, "RESULTS_DIR", tmp_path)
     main, variant = pipeline.RunConfig(models=("pivot_r",)), pipeline.RunConfig(models=("pivot_r",), name="v")
-    for cfg, success, picks in ((main, 40.0, 0), (variant, 60.0, 5)):
+    for cfg, success, picks, solved in ((main, 40.0, 0, [False, False, True]), (variant, 60.0, 5, [True, True, True])):
         run = cfg.eval_dir("pivot_r", "seen")
         run.mkdir(parents=True)
-        summary = {**_summary("seen", (1, 2, 3, 4), success), "per_skill": {"pick": {"successes": picks, "episodes": 28}}}
+        summary = {**_summary("seen", (1, 2, 3, 4), success), "per_skill": {"pick": {"successes": picks, "episodes": 28}},
+                   "seed": 10_000, "outcomes": {"key": ["1/pick/0", "1/pick/1", "2/pick/0"], "success": solved}}
         (run / RESULTS_NAME).write_text(json.dumps(summary))
     assert pipeline.write_tables(variant, "cmd") == [tmp_path / "ablation_v.json"]
     table = json.loads((tmp_path / "ablation_v.json").read_text())
     assert table["models"]["pivot_r"]["mean"] == 60.0 and table["main_run"]["pivot_r"]["mean"] == 40.0
     assert table["per_skill"]["pivot_r"]["pick"] == [5, 28] and table["per_skill_main_run"]["pivot_r"]["pick"] == [0, 28]
+    assert table["paired_with_main_run"]["pivot_r"] == {"episodes": 3, "variant_only": 2, "main_run_only": 0,
+                                                        "p_value": 0.5}
     assert not (tmp_path / "main_table.json").exists()  # a variant never overwrites the main result
 
 

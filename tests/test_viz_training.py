@@ -335,8 +335,22 @@ def test_ablation_frame_reads_the_committed_ablations_beside_the_main_run():
     assert row["change"] == row["Mean"] - row["main run mean"]
     # the soft-target ablation names its reference "one_hot"
     assert frame.loc[("label_sigma", "BC-Z"), "main run mean"] == tables["label_sigma"]["one_hot"]["bcz"]["mean"]
+    assert np.isnan(row["p (paired)"])  # its runs predate the outcomes in results.json
     with pytest.raises(ValueError, match="no ablation"):
         vt.ablation_frame({})
+
+
+def test_paired_columns_read_the_tables_episode_by_episode_comparison():
+    pair = {"episodes": 200, "pivot_r_only": 25, "gr1_only": 28, "p_value": 0.784}
+    table = {"models": {"pivot_r": {"mean": 67.5}, "gr1": {"mean": 69.0}}, "paired_with_pivot_r": {"gr1": pair}}
+    frame = vt.paired_frame(table)
+    assert list(frame.index) == ["GR-1"] and frame.loc["GR-1"].to_dict() == {
+        "episodes": 200, "PIVOT-R only": 25, "baseline only": 28, "p (paired)": 0.784}
+    assert vt.paired_frame({"models": table["models"]}).empty
+    ablation = {"models": {"pivot_r": {"mean": 60.0}}, "main_run": {"pivot_r": {"mean": 67.5}},
+                "paired_with_main_run": {"pivot_r": {"episodes": 200, "variant_only": 9, "main_run_only": 24,
+                                                     "p_value": 0.0135}}}
+    assert vt.ablation_frame({"next": ablation}).loc[("next", "PIVOT-R"), "p (paired)"] == 0.0135
 
 
 def test_repeat_frame_gives_each_models_spread_over_training_runs():

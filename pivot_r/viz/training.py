@@ -252,17 +252,29 @@ def generalization_frame(table: Mapping) -> pd.DataFrame:
     return main_frame(table, (*present, "mean", "ms_per_step", "episodes_per_level"))
 
 
+def paired_frame(table: Mapping) -> pd.DataFrame:
+    """main_table.json's `paired_with_pivot_r`: one row per baseline, the episodes only PIVOT-R solved, those only
+    the baseline solved, and the exact McNemar p-value of that split (`pivot_r.paired`). Empty when the table has
+    no such entry (no PIVOT-R, or runs from before results.json kept their outcomes)."""
+    rows = {label(m): {"episodes": p["episodes"], "PIVOT-R only": p["pivot_r_only"], "baseline only": p[f"{m}_only"],
+                       "p (paired)": p["p_value"]} for m, p in (table.get("paired_with_pivot_r") or {}).items()}
+    return pd.DataFrame.from_dict(rows, orient="index")
+
+
 def ablation_frame(tables: Mapping[str, Mapping]) -> pd.DataFrame:
     """data/results/ablation_*.json by name: one row per (ablation, model) with the variant's success per level
-    and mean, the main run's mean beside it, and the change. (The soft-target ablation calls its reference
-    "one_hot", the later ones "main_run".)"""
+    and mean, the main run's mean beside it, the change, and where both runs kept their episodes' outcomes, the
+    exact McNemar p-value of the change on the same episodes (NaN otherwise). (The soft-target ablation calls its
+    reference "one_hot", the later ones "main_run".)"""
     rows = {}
     for name, table in tables.items():
         reference = table.get("main_run") or table.get("one_hot") or {}
+        pairs = table.get("paired_with_main_run") or {}
         for m, row in table["models"].items():
             main = reference.get(m, {}).get("mean", np.nan)
             rows[(name, label(m))] = {**{c: row.get(c, np.nan) for c in (*LEVEL_COLUMNS, "mean")},
-                                      "main run mean": main, "change": row["mean"] - main}
+                                      "main run mean": main, "change": row["mean"] - main,
+                                      "p (paired)": pairs.get(m, {}).get("p_value", np.nan)}
     if not rows:
         raise ValueError("no ablation tables given")
     frame = pd.DataFrame.from_dict(rows, orient="index").astype(float)

@@ -14,6 +14,15 @@ sample and keeps the rest:
     other_state     the states (and privileged target offsets) of another sample
     other_prompt    the instruction and primitive of another sample (and the object a perceived target names)
 
+PIVOT-R's action module also reads the waypoint feature F_M' its scene module predicts (GR-1's actions never
+read the frame it predicts: there the world model is only a training signal). For it, three more conditions
+hand the action module something else in place of F_M', and every row with F_M' or a stand-in says how far
+that feature is from the true waypoint's tokens M_t (`waypoint_distance`, the scene loss's squared distance):
+
+    waypoint_true      M_t itself: what a perfect scene module would give
+    waypoint_current   O_t, the newest frame: a scene module predicting "nothing changes"
+    waypoint_other     another sample's F_M': a waypoint of another scene and moment
+
 A policy that leans on an input loses accuracy without it. With one frame of history (`--set history=1`) the
 static conditions are the real samples, so they must score the same.
 """
@@ -28,6 +37,7 @@ import numpy as np
 import torch
 
 CONDITIONS = ("real", "state_static", "frames_static", "other_scene", "other_state", "other_prompt")
+WAYPOINT_CONDITIONS = ("waypoint_true", "waypoint_current", "waypoint_other")
 
 
 def perturb(batch: dict, condition: str) -> dict:
@@ -52,9 +62,19 @@ def perturb(batch: dict, condition: str) -> dict:
     return b
 
 
+def waypoint_features(model, batch: dict) -> dict[str, torch.Tensor]:
+    """F_M' (under "real") and what each waypoint condition hands PIVOT-R's action module in its place."""
+    from .models.base import frozen
+
+    predicted = model.predict_waypoint(batch)
+    return {"real": predicted, "waypoint_true": frozen(batch["waypoint_tokens"], model.cfg),
+            "waypoint_current": frozen(batch["obs_tokens"], model.cfg)[:, -1], "waypoint_other": predicted.roll(1, 0)}
+
+
 def sensitivity(ckpt, batches: int = 10, batch_size: int = 64, seed: int = 0, cache=None) -> dict:
     """{condition: {"xyz": e, "rotation": e, "gripper": e, "all": e}}: mean |predicted - demonstrated action| over
-    the same `batches` x `batch_size` held-out samples (fewer if the split holds fewer)."""
+    the same `batches` x `batch_size` held-out samples (fewer if the split holds fewer). For a model whose action
+    module reads a predicted waypoint, also WAYPOINT_CONDITIONS, and `waypoint_distance` in those rows and "real"."""
     from .dataset import WaypointDataset
     from .encoders.cache import open_cache
     from .models.prompt import PromptEncoder
@@ -73,25 +93,40 @@ def sensitivity(ckpt, batches: int = 10, batch_size: int = 64, seed: int = 0, ca
                          f"the checkpoint's {facts['dataset']['content_id']})")
     prompts = PromptEncoder(runner.text_encoder, model.cfg.primitive_tokens)
     order = torch.randperm(len(valid), generator=torch.Generator().manual_seed(seed))[:batches * batch_size].tolist()
-    errors: dict[str, list[torch.Tensor]] = {c: [] for c in CONDITIONS}
+    reads_waypoint = hasattr(model, "predict_waypoint")
+    extra = WAYPOINT_CONDITIONS if reads_waypoint else ()
+    errors: dict[str, list[torch.Tensor]] = {c: [] for c in CONDITIONS + extra}
+    distances: dict[str, list[torch.Tensor]] = {c: [] for c in ("real", *extra)} if reads_waypoint else {}
     with torch.no_grad():
         for i in range(0, len(order), batch_size):
             batch = collate([valid[j] for j in order[i:i + batch_size]], prompts)
             for condition in CONDITIONS:
                 b = perturb(batch, condition)
                 errors[condition].append((model.act(b) - b["action"].clamp(-1, 1)).abs())
+            if reads_waypoint:
+                features = waypoint_features(model, batch)
+                for condition, feature in features.items():
+                    if condition != "real":
+                        acted = model.act(batch, waypoint_feature=feature)
+                        errors[condition].append((acted - batch["action"].clamp(-1, 1)).abs())
+                    distances[condition].append((feature - features["waypoint_true"]).pow(2).mean((1, 2)))
     out = {}
     for condition, parts in errors.items():
         e = torch.cat(parts).mean(0).double()
         out[condition] = {"xyz": round(float(e[:3].mean()), 4), "rotation": round(float(e[3:6].mean()), 4),
                           "gripper": round(float(e[6]), 4), "all": round(float(e.mean()), 4)}
+        if condition in distances:
+            out[condition]["waypoint_distance"] = round(float(torch.cat(distances[condition]).mean()), 4)
     return out
 
 
 def format_table(result: dict) -> str:
-    lines = [f"{'condition':14s} {'xyz':>7s} {'rotation':>9s} {'gripper':>8s} {'all':>7s}   mean |action error|"]
+    distance = any("waypoint_distance" in e for e in result.values())
+    lines = [f"{'condition':16s} {'xyz':>7s} {'rotation':>9s} {'gripper':>8s} {'all':>7s}   mean |action error|"
+             + ("   distance to M_t" if distance else "")]
     for condition, e in result.items():
-        lines.append(f"{condition:14s} {e['xyz']:7.4f} {e['rotation']:9.4f} {e['gripper']:8.4f} {e['all']:7.4f}")
+        lines.append(f"{condition:16s} {e['xyz']:7.4f} {e['rotation']:9.4f} {e['gripper']:8.4f} {e['all']:7.4f}"
+                     + (f"   {e['waypoint_distance']:20.4f}" if "waypoint_distance" in e else ""))
     return "\n".join(lines)
 
 

@@ -27,15 +27,37 @@ def checkpoints(pick_cache, tmp_path_factory):
 
 def test_each_condition_changes_its_input_only(checkpoints, pick_cache):
     result = sens.sensitivity(checkpoints[3], batches=1, batch_size=16, cache=pick_cache["cache"])
-    assert list(result) == list(sens.CONDITIONS)
+    assert list(result) == list(sens.CONDITIONS + sens.WAYPOINT_CONDITIONS)  # PIVOT-R reads a predicted waypoint
     real = result["real"]
     assert all(0 <= v < 2 for v in real.values())
     assert result["other_scene"] != real and result["other_state"] != real  # (one valid demo: its prompts are alike)
     # one frame of history: freezing the history changes nothing, so the error is the real one exactly
     single = sens.sensitivity(checkpoints[1], batches=1, batch_size=16, cache=pick_cache["cache"])
-    assert single["state_static"] == single["real"] and single["frames_static"] == single["real"]
+    errors = {k: v for k, v in single["real"].items() if k != "waypoint_distance"}
+    assert single["state_static"] == errors and single["frames_static"] == errors
     with pytest.raises(ValueError, match="unknown condition"):
         sens.perturb({}, "no_text")
+
+
+def test_the_waypoint_conditions_replace_only_what_the_action_module_reads(checkpoints, pick_cache, gr1):
+    result = sens.sensitivity(checkpoints[3], batches=1, batch_size=16, cache=pick_cache["cache"])
+    distance = {c: result[c]["waypoint_distance"] for c in ("real", *sens.WAYPOINT_CONDITIONS)}
+    assert distance["waypoint_true"] == 0.0 and all(d > 0 for c, d in distance.items() if c != "waypoint_true")
+    assert "waypoint_distance" not in result["other_scene"]
+    assert len({result[c]["all"] for c in ("real", *sens.WAYPOINT_CONDITIONS)}) > 1  # the action module reads F_M'
+    # GR-1's actions never read the frame it predicts: no waypoint conditions for it
+    assert list(sens.sensitivity(gr1, batches=1, batch_size=16, cache=pick_cache["cache"])) == list(sens.CONDITIONS)
+
+
+@pytest.fixture(scope="module")
+def gr1(pick_cache, tmp_path_factory):
+    from pivot_r import train as tr
+
+    out = tmp_path_factory.mktemp("sensitivity-gr1")
+    assert tr.main(["--model", "gr1", "--preset", "smoke", "--dataset", str(pick_cache["dataset"]), "--cache",
+                    str(pick_cache["cache"]), "--image-encoder", ENCODER, "--out", str(out), "--steps", "4",
+                    "--threads", "1"]) == 0
+    return out / "last.pt"
 
 
 def test_command_line_prints_and_writes_the_table(checkpoints, pick_cache, tmp_path, capsys):
@@ -45,7 +67,9 @@ def test_command_line_prints_and_writes_the_table(checkpoints, pick_cache, tmp_p
     printed = capsys.readouterr().out
     assert "state_static" in printed and "mean |action error|" in printed
     written = json.loads(out.read_text())
-    assert written["command"].startswith("python -m pivot_r.sensitivity") and set(written["conditions"]) == set(sens.CONDITIONS)
+    assert written["command"].startswith("python -m pivot_r.sensitivity")
+    assert set(written["conditions"]) == set(sens.CONDITIONS + sens.WAYPOINT_CONDITIONS)
+    assert "distance to M_t" in printed
     with pytest.raises(SystemExit) as exit_:
         sens.main(["--ckpt", str(checkpoints[1]), "--batches", "0"])
     assert exit_.value.code == 2

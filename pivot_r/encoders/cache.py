@@ -208,7 +208,8 @@ class CachedFrames:
         return state
 
     def __del__(self):
-        self.close()
+        if os is not None:  # at interpreter exit the os module may be gone first: h5py closes the file then
+            self.close()
 
 
 def open_cache(dataset_path: str | Path, encoder: ImageEncoder, out_path: str | Path | None = None,

@@ -759,7 +759,11 @@ def restrict_levels(summary: Mapping, levels: Sequence[int]) -> dict:
     success = {f"level_{lv}": summary["success"][f"level_{lv}"] for lv in keep}
     rates = [v for v in success.values() if v is not None]
     success["mean"] = round(float(np.mean(rates)), 2) if rates else None
-    return {**summary, "levels": keep, "success": success}
+    restricted = {**summary, "levels": keep, "success": success}
+    if summary.get("outcomes"):  # the episodes of the kept levels only
+        rows = [i for i, lv in enumerate(summary["outcomes"]["level"]) if lv in keep]
+        restricted["outcomes"] = {k: [column[i] for i in rows] for k, column in summary["outcomes"].items()}
+    return restricted
 
 
 def _table_header(summaries) -> dict:
@@ -853,8 +857,15 @@ def generalization_table(runs: Mapping[str, Mapping[str, object]], preset: str, 
         models[name] = row
     if len(levels) > 1:
         raise ValueError(f"the runs evaluated different levels: {sorted(levels)}")
-    return {"preset": preset, **_table_header(every), "command": command,
-            "levels": list(levels.pop()) if levels else [], "models": models}
+    table = {"preset": preset, **_table_header(every), "command": command,
+             "levels": list(levels.pop()) if levels else [], "models": models}
+    ours = runs.get("pivot_r")
+    if ours is not None and len(runs) > 1 and has_outcomes(*every):  # as main_table's, per variation
+        table["paired_with_pivot_r"] = {
+            name: {v: paired(load_summary(ours[v]), load_summary(run), "pivot_r", name)
+                   for v, run in by_variation.items() if v in ours}
+            for name, by_variation in runs.items() if name != "pivot_r"}
+    return table
 
 
 # ------------------------------------------------------------------------------------------------ CLI

@@ -20,7 +20,7 @@ from pivot_r import workpool
 from pivot_r.collect import OutputLock, episode_seed
 from pivot_r.evaluate import (LOG_NAME, OUTCOME_KEYS, RESULTS_NAME, TIMING_FIELDS, EvalConfig, EvaluationError,
                               evaluate, generalization_table, main, main_table, make_episode_jobs, open_log,
-                              read_log, training_data)
+                              read_log, restrict_levels, training_data)
 from pivot_r.expert_policy import ExpertPolicy, ZeroPolicy
 from pivot_r.sim.skills import SKILLS
 
@@ -138,6 +138,11 @@ def test_a_table_with_pivot_r_pairs_every_other_model_with_it_episode_by_episode
     assert table["paired_with_pivot_r"] == {"worse": {"episodes": 16, "pivot_r_only": solved, "worse_only": 0,
                                                       "p_value": float(f"{2 * 0.5 ** solved:.3g}")}}
     assert "paired_with_pivot_r" not in main_table({"pivot_r": s}, preset="smoke", command="x")
+    # the generalisation table pairs them per variation, on the levels it keeps
+    ours, theirs = (restrict_levels(run, (2,)) for run in (s, worse))
+    assert set(ours["outcomes"]["level"]) == {2} and len(ours["outcomes"]["key"]) == 8
+    general = generalization_table({"pivot_r": {"seen": ours}, "worse": {"seen": theirs}}, preset="smoke", command="x")
+    assert general["paired_with_pivot_r"]["worse"]["seen"]["episodes"] == 8
 
 
 def test_same_seed_same_episodes_whatever_the_workers(expert_run, tmp_path):

@@ -23,6 +23,9 @@ that feature is from the true waypoint's tokens M_t (`waypoint_distance`, the sc
     waypoint_current   O_t, the newest frame: a scene module predicting "nothing changes"
     waypoint_other     another sample's F_M': a waypoint of another scene and moment
 
+`--dataset F` runs the same on every demo of another file, e.g. one collected under `--variation unseen_table`
+with a seed no training run used: how the inputs' use changes on scenes the encoder has not seen.
+
 A policy that leans on an input loses accuracy without it. With one frame of history (`--set history=1`) the
 static conditions are the real samples, so they must score the same.
 """
@@ -71,10 +74,12 @@ def waypoint_features(model, batch: dict) -> dict[str, torch.Tensor]:
             "waypoint_current": frozen(batch["obs_tokens"], model.cfg)[:, -1], "waypoint_other": predicted.roll(1, 0)}
 
 
-def sensitivity(ckpt, batches: int = 10, batch_size: int = 64, seed: int = 0, cache=None) -> dict:
+def sensitivity(ckpt, batches: int = 10, batch_size: int = 64, seed: int = 0, cache=None, dataset=None) -> dict:
     """{condition: {"xyz": e, "rotation": e, "gripper": e, "all": e}}: mean |predicted - demonstrated action| over
     the same `batches` x `batch_size` held-out samples (fewer if the split holds fewer). For a model whose action
-    module reads a predicted waypoint, also WAYPOINT_CONDITIONS, and `waypoint_distance` in those rows and "real"."""
+    module reads a predicted waypoint, also WAYPOINT_CONDITIONS, and `waypoint_distance` in those rows and "real".
+    `dataset`: another file's demos, all of them (say, collected under another variation with a seed training
+    never used), in place of the held-out demos of the checkpoint's own."""
     from .dataset import WaypointDataset
     from .encoders.cache import open_cache
     from .models.prompt import PromptEncoder
@@ -84,13 +89,18 @@ def sensitivity(ckpt, batches: int = 10, batch_size: int = 64, seed: int = 0, ca
     runner = PolicyRunner.from_checkpoint(ckpt)
     facts = runner.info  # what the checkpoint records of its run: dataset, waypoint policy, ...
     model = runner.model.eval()
-    dataset = Path(facts["dataset"]["path"])
-    frames = open_cache(dataset, runner.image_encoder, cache, progress=False)
-    valid = WaypointDataset(dataset, facts["waypoints"], model.cfg.history, "valid", frames,
+    own = dataset is None
+    dataset = Path(facts["dataset"]["path"] if own else dataset)
+    frames = open_cache(dataset, runner.image_encoder, cache, progress=not own)  # another file's: built now
+    valid = WaypointDataset(dataset, facts["waypoints"], model.cfg.history, "valid" if own else None, frames,
                             privileged_target=model.cfg.privileged_target)
-    if valid.content_id != facts["dataset"]["content_id"]:
+    trained_on = valid.content_id == facts["dataset"]["content_id"]
+    if own and not trained_on:
         raise ValueError(f"{dataset} is not the dataset {ckpt} was trained on (content_id {valid.content_id}, "
                          f"the checkpoint's {facts['dataset']['content_id']})")
+    if not own and trained_on:
+        raise ValueError(f"{dataset} is the dataset {ckpt} was trained on: leave --dataset out to use its held-out "
+                         "demos (all of its demos would include the training ones)")
     prompts = PromptEncoder(runner.text_encoder, model.cfg.primitive_tokens)
     order = torch.randperm(len(valid), generator=torch.Generator().manual_seed(seed))[:batches * batch_size].tolist()
     reads_waypoint = hasattr(model, "predict_waypoint")
@@ -139,13 +149,15 @@ def main(argv=None) -> int:
     p.add_argument("--batch-size", type=int, default=64)
     p.add_argument("--seed", type=int, default=0, help="which held-out samples")
     p.add_argument("--cache", help="the feature cache (default: the one next to the dataset)")
+    p.add_argument("--dataset", type=Path, help="all demos of another file (e.g. collected with --variation "
+                   "unseen_table and a new --seed) instead of the checkpoint's own held-out demos")
     p.add_argument("--out", type=Path, help="also write the result here (JSON)")
     args = p.parse_args(argv)
     if args.batches < 1 or args.batch_size < 2:
         p.error("--batches must be >= 1 and --batch-size >= 2 (other_* conditions swap within a batch)")
     torch.set_num_threads(1)
     try:
-        result = sensitivity(args.ckpt, args.batches, args.batch_size, args.seed, args.cache)
+        result = sensitivity(args.ckpt, args.batches, args.batch_size, args.seed, args.cache, args.dataset)
     except (ValueError, FileNotFoundError) as e:
         p.error(str(e))
     print(format_table(result))

@@ -60,6 +60,16 @@ def gr1(pick_cache, tmp_path_factory):
     return out / "last.pt"
 
 
+def test_another_files_demos_all_of_them_but_never_the_training_file(checkpoints, pick_cache, small_dataset, tmp_path):
+    result = sens.sensitivity(checkpoints[3], batches=1, batch_size=16, dataset=small_dataset,
+                              cache=tmp_path / "small.cache.h5")
+    assert list(result) == list(sens.CONDITIONS + sens.WAYPOINT_CONDITIONS)
+    assert result["waypoint_true"]["waypoint_distance"] == 0.0 and result["real"]["waypoint_distance"] > 0
+    with pytest.raises(ValueError, match="is the dataset .* was trained on"):
+        sens.sensitivity(checkpoints[3], batches=1, batch_size=16, dataset=pick_cache["dataset"],
+                         cache=pick_cache["cache"])
+
+
 def test_command_line_prints_and_writes_the_table(checkpoints, pick_cache, tmp_path, capsys):
     out = tmp_path / "s.json"
     assert sens.main(["--ckpt", str(checkpoints[1]), "--batches", "1", "--batch-size", "8", "--cache",

@@ -35,8 +35,8 @@ def _successes(summary: Mapping) -> dict[str, bool]:
 
 def paired(a: Mapping, b: Mapping, a_name: str = "a", b_name: str = "b") -> dict:
     """A's and B's summaries (results.json) compared episode by episode: how many only A solved
-    (`<a_name>_only`), only B, and the exact McNemar p-value of that split. Runs of other scenes (variation or evaluation seed) are
-    refused, and so are runs with episodes the other lacks: a paired test pairs every episode."""
+    (`<a_name>_only`), only B, and the exact McNemar p-value of that split. Runs of other scenes (variation or
+    evaluation seed) are refused, and so are runs with episodes the other lacks: a paired test pairs every one."""
     for field in ("variation", "seed"):
         if a.get(field) != b.get(field):
             raise ValueError(f"a paired comparison needs the same episodes: {field} {a.get(field)!r} against "

@@ -837,12 +837,13 @@ def generalization_table(runs: Mapping[str, Mapping[str, object]], preset: str, 
     if not runs:
         raise ValueError("generalization_table needs at least one model")
     models, every, levels = {}, [], set()
+    loaded: dict[str, dict[str, dict]] = {}  # each results.json read once, for the rows and the pairs
     for name, by_variation in runs.items():
         row, ms, episodes = {}, [], set()
         for variation, run in by_variation.items():
             if variation not in VARIATION_NAMES:
                 raise ValueError(f"unknown variation {variation!r}; choose from: {', '.join(VARIATION_NAMES)}")
-            s = load_summary(run)
+            s = loaded.setdefault(name, {})[variation] = load_summary(run)
             if s["variation"] != variation:
                 raise ValueError(f"{name}: the run given for {variation!r} evaluated {s['variation']!r}")
             row[variation] = s["success"]["mean"]
@@ -859,12 +860,11 @@ def generalization_table(runs: Mapping[str, Mapping[str, object]], preset: str, 
         raise ValueError(f"the runs evaluated different levels: {sorted(levels)}")
     table = {"preset": preset, **_table_header(every), "command": command,
              "levels": list(levels.pop()) if levels else [], "models": models}
-    ours = runs.get("pivot_r")
-    if ours is not None and len(runs) > 1 and has_outcomes(*every):  # as main_table's, per variation
-        table["paired_with_pivot_r"] = {
-            name: {v: paired(load_summary(ours[v]), load_summary(run), "pivot_r", name)
-                   for v, run in by_variation.items() if v in ours}
-            for name, by_variation in runs.items() if name != "pivot_r"}
+    ours = loaded.get("pivot_r")
+    if ours is not None and len(loaded) > 1 and has_outcomes(*every):  # as main_table's, per variation
+        table["paired_with_pivot_r"] = {name: {v: paired(ours[v], s, "pivot_r", name)
+                                               for v, s in by_variation.items() if v in ours}
+                                        for name, by_variation in loaded.items() if name != "pivot_r"}
     return table
 
 

@@ -46,8 +46,8 @@ browser:
 	  echo "  the viewer's browser test will be skipped"; \
 	fi
 
-# The main job at smoke size (< 10 min on 2 cores): a small dataset, the expert's success table and a
-# MeshCat HTML replay. Set PIVOT_R_SMOKE=0 for the full size.
+# The main job at smoke size: collect, train PIVOT-R and RT-1, evaluate them in closed loop, print the
+# success table, write MeshCat HTML replays (pivot_r/demo.py). Set PIVOT_R_SMOKE=0 for the full size.
 demo: setup
 	PIVOT_R_SMOKE=$${PIVOT_R_SMOKE:-1} $(PYTHON) -m pivot_r.demo
 

@@ -134,6 +134,10 @@ def commands(cfg: RunConfig) -> dict[str, list[list[str]]]:
         # (re)probe until the result holds the encoder this run trains on, not an earlier checkpoint
         out["probe"].append([*py, "pivot_r.encoders.probe", "--encoders", cfg.encoder, f"{cfg.encoder}:random",
                              "--default", cfg.encoder, "--threads", "1", "--force"])
+    if cfg.encoder == "simclip" and not (RESULTS_DIR / "encoder_variations.json").exists():
+        # the same read-outs under every env variation: what the generalisation table's inputs lose
+        out["probe"].append([*py, "pivot_r.encoders.variations", "--bank-workers", str(cfg.workers), "--threads",
+                             str(cfg.workers)])
     # one process with a thread per core trained the cpu preset 1.5x faster here than torchrun's two one-thread
     # processes (their gradient all-reduce and half batches cost more than the second thread does)
     if cfg.train_procs > 1:

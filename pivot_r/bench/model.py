@@ -19,8 +19,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
 import statistics
 import time
 from pathlib import Path
@@ -28,6 +26,7 @@ from pathlib import Path
 import torch
 
 from .. import config
+from . import cpu_description
 from ..encoders.frames import OBJECTS
 
 ENCODERS = {"cpu": ("simclip", "simclip:random"), "paper": ("openclip:ViT-B-32:random",)}
@@ -172,8 +171,8 @@ def main(argv=None) -> int:
         print(f"  ratio {k:<42} {v:8.2f}")
     doc = {"command": "python -m pivot_r.bench model" + (f" --threads {args.threads}" if args.threads else "")
                       + (f" --precision {args.precision}" if args.precision != "auto" else ""),
-           "machine": f"{platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}, "
-                      f"{torch.get_num_threads()} threads",
+           "machine": f"{cpu_description()}, torch {torch.__version__}, {torch.get_num_threads()} threads",
+           "training_precision": precision,
            "smoke": config.SMOKE, "seconds_per_measurement": args.seconds, "presets": results, "ratios": summary,
            "paper_rtx4090_ms_per_step": PAPER_MS}
     out = Path(args.out)

@@ -7,7 +7,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import tempfile
 import time
 from pathlib import Path
@@ -15,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import config
+from . import cpu_description
 
 
 def steps_per_second(render: bool, steps: int, image_size: int = 224, seed: int = 0) -> float:
@@ -67,7 +67,7 @@ def main(argv=None) -> int:
         "demos_per_min_1_worker": one["demos_per_minute"], "demos_per_min_2_workers": two["demos_per_minute"],
         "worker_speedup": round(two["demos_per_minute"] / max(one["demos_per_minute"], 1e-9), 2),
         "mean_demo_length": one["mean_length"],
-        "machine": f"{platform.machine()}, {os.cpu_count()} cores, MUJOCO_GL={os.environ.get('MUJOCO_GL')}",
+        "machine": f"{cpu_description()}, MUJOCO_GL={os.environ.get('MUJOCO_GL')}",
         "smoke": config.SMOKE,
     }
     print(f"env steps/s at {args.image_size} px, policy camera rendered : {render:8.1f}")

@@ -65,6 +65,9 @@ class BankConfig:
     random_steps: int = 24           # length of a random-motion episode
     expert_noise: float = 0.15       # action noise of expert episodes: more varied trajectories
     variation_weights: tuple[float, float, float] = (0.6, 0.2, 0.2)   # over VARIATIONS
+    # Every episode under this env variation instead (any of them, unseen_table included), with the same episode
+    # seeds otherwise: a test bank of the scenes of another bank, under another condition. "" draws by the weights.
+    variation: str = ""
 
     def __post_init__(self):
         if self.purpose not in PURPOSES:
@@ -76,15 +79,23 @@ class BankConfig:
             raise ValueError(f"image_size must be a multiple of {GRID}, not {self.image_size}")
         if not 0 <= self.expert_share <= 1:
             raise ValueError(f"expert_share must lie in [0, 1], not {self.expert_share}")
+        if self.variation:
+            from ..sim.tasks import get_variation
+
+            get_variation(self.variation)  # an unknown name is refused here, not in a rendering worker
 
     def to_json(self) -> str:
-        return json.dumps(asdict(self), sort_keys=True)
+        d = asdict(self)
+        if not d["variation"]:
+            del d["variation"]  # the identity of every bank rendered before the field existed stays the same
+        return json.dumps(d, sort_keys=True)
 
 
 def default_path(cfg: BankConfig, folder: str | Path | None = None) -> Path:
     """data/frames/<purpose>_<frames>_s<seed>_<size>px_stride<stride>.h5 (or the same name in `folder`)."""
     per = f"x{cfg.frames_per_episode}" if cfg.frames_per_episode else ""
-    name = f"{cfg.purpose}_{cfg.frames}_s{cfg.seed}_{cfg.image_size}px_stride{cfg.stride}{per}.h5"
+    variation = f"_{cfg.variation}" if cfg.variation else ""
+    name = f"{cfg.purpose}_{cfg.frames}_s{cfg.seed}_{cfg.image_size}px_stride{cfg.stride}{per}{variation}.h5"
     return Path(folder or DATA_DIR / "frames") / name
 
 
@@ -215,6 +226,8 @@ def episode_frames(env, labeler: SceneLabeler, cfg: BankConfig, episode: int) ->
     rng = np.random.default_rng(seed)
     options = {"level": int(rng.integers(1, 5)), "skill": str(rng.choice(SKILLS)),
                "variation": str(rng.choice(VARIATIONS, p=np.asarray(cfg.variation_weights) / sum(cfg.variation_weights)))}
+    if cfg.variation:  # drawn above all the same, so that every later draw is the one the weighted bank makes
+        options["variation"] = cfg.variation
     expert = bool(rng.random() < cfg.expert_share)
     env.reset(seed=seed, options=options)
     phase = int(rng.integers(cfg.stride))

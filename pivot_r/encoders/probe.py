@@ -99,10 +99,13 @@ def features(encoder, bank: fb.FrameBank, batch_size: int = 64) -> np.ndarray:
     return encoder.encode_numpy(bank.rgb, batch_size).reshape(len(bank), -1)
 
 
-def probe(encoder, train: fb.FrameBank, test: fb.FrameBank, seed: int = 0, min_frames: int = smoke_or(20, 5)) -> dict:
-    """Median held-out errors (cm) of the object and gripper probes of one encoder, with details."""
+def probe(encoder, train: fb.FrameBank, test: fb.FrameBank, seed: int = 0, min_frames: int = smoke_or(20, 5),
+          train_x: np.ndarray | None = None, test_x: np.ndarray | None = None) -> dict:
+    """Median held-out errors (cm) of the object and gripper probes of one encoder, with details. `train_x` and
+    `test_x` are the banks' `features`, when the caller has them already."""
     t0 = time.time()
-    ridge = KernelRidge(features(encoder, train), features(encoder, test))
+    ridge = KernelRidge(features(encoder, train) if train_x is None else train_x,
+                        features(encoder, test) if test_x is None else test_x)
     rng = np.random.default_rng(seed)
     objects = {}
     for k, name in enumerate(fb.OBJECTS):

@@ -17,10 +17,12 @@ Layout (robomimic-like; every array is written with the fletcher32 checksum filt
     /mask/train, /mask/valid    the demo split: demo names
     file attributes: format_version, content_id (uuid4 hex, new at every collection), env_config (JSON),
         primitives (JSON), waypoint_thresholds (JSON, with the dt they were applied at), num_demos, nq,
+        made_with (JSON: the CPU and the numpy, MuJoCo, h5py and torch versions; files before it have none),
         file_sha256 (digest of the other file attributes and the masks)
 
 `content_id` tells one collection from another; `content_sha256(path)` tells whether two files hold the same
-data (the same seed on the same machine gives the same digest; other CPUs can keep other demos).
+data (the same seed on the same machine gives the same digest; other CPUs can keep other demos, which is why
+`made_with` is recorded and left out of the digest).
 
 Two different "splits" exist and are named apart: the *demo split* (`demo_split`, the masks above:
 which demos train and which validate) and the *phrasing* (the instruction templates a demo was
@@ -54,6 +56,7 @@ import h5py
 import numpy as np
 
 from . import primitives as prims
+from . import provenance
 from . import waypoints as wp
 
 FORMAT_VERSION = 2
@@ -240,6 +243,8 @@ class DatasetWriter:
         _set_attr(self.file, "env_config", json.dumps(env_config, sort_keys=True))
         _set_attr(self.file, "primitives", json.dumps(prims.PRIMITIVES))
         _set_attr(self.file, "waypoint_thresholds", thresholds.to_json(self.dt))
+        # where and with what it was collected: not part of what it holds (content_sha256 leaves it out)
+        _set_attr(self.file, "made_with", json.dumps(provenance.made_with(), sort_keys=True))
         self.group = self.file.create_group("data")
         self.splits: dict[str, list[str]] = {s: [] for s in DEMO_SPLITS}
         self.nq: int | None = None
@@ -624,6 +629,7 @@ def content_digest(path, f: h5py.File, info: FileInfo) -> str:
     attrs = _attrs(str(path), f)
     for key in ("content_id", "file_sha256"):
         attrs.pop(key)
+    attrs.pop("made_with", None)  # files collected before it have none
     demos = []
     for name in info.demos:
         where = _where(path, name)

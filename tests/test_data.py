@@ -283,6 +283,12 @@ def test_content_digest_names_the_data_not_the_collection(synthetic, tmp_path):
     split = data.content_sha256(tampered(synthetic, tmp_path / "split.hdf5", swap_split))
     assert len({data.content_sha256(synthetic), other, action, split}) == 4
 
+    def elsewhere(f):  # the same demos, collected on another machine with other library versions
+        made = json.loads(f.attrs["made_with"])
+        assert made["numpy"] == np.__version__ and "machine" in made
+        f.attrs["made_with"] = json.dumps({**made, "machine": "another CPU", "numpy": "0.0"})
+    assert data.content_sha256(tampered(synthetic, tmp_path / "elsewhere.hdf5", elsewhere)) == data.content_sha256(synthetic)
+
 
 def test_thresholds_follow_the_control_rate(tmp_path):
     path = write_synthetic(tmp_path / "hz30.hdf5", demos=1, env={**ENV, "control_hz": 30.0, "timestep": 1 / 300})

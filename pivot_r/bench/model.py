@@ -26,7 +26,7 @@ from pathlib import Path
 import torch
 
 from .. import config
-from . import cpu_description
+from ..provenance import cpu_description
 from ..encoders.frames import OBJECTS
 
 ENCODERS = {"cpu": ("simclip", "simclip:random"), "paper": ("openclip:ViT-B-32:random",)}

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import config
-from . import cpu_description
+from ..provenance import cpu_description
 
 
 def steps_per_second(render: bool, steps: int, image_size: int = 224, seed: int = 0) -> float:

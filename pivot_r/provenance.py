@@ -1,0 +1,43 @@
+"""What a result was made with: the CPU and the versions of the libraries that decide its numbers.
+
+Why: MuJoCo's and numpy's floating point differ across CPUs and releases, so the same command and seed can give
+other demos elsewhere (README, *The dataset*), and the same benchmark differs several-fold between the AMX and the
+AVX2 machines this project ran on. Datasets and benchmark results record this, so a difference can be traced.
+"""
+from __future__ import annotations
+
+import os
+import platform
+from importlib import metadata
+from pathlib import Path
+
+LIBRARIES = ("numpy", "mujoco", "h5py", "torch")
+
+
+def cpu_description(cpuinfo: str | None = None) -> str:
+    """The CPU's model name and the widest matrix/vector unit it has, e.g. 'AMD EPYC (avx2), 2 cores'."""
+    if cpuinfo is None:
+        try:
+            cpuinfo = Path("/proc/cpuinfo").read_text()
+        except OSError:
+            cpuinfo = ""
+    name, flags = platform.processor() or platform.machine(), set()
+    for line in cpuinfo.splitlines():
+        key, _, value = line.partition(":")
+        if key.strip() == "model name":
+            name = value.strip()
+        elif key.strip() == "flags":
+            flags = set(value.split())
+    units = [u for u in ("amx_bf16", "avx512f", "avx2") if u in flags][:1]
+    return f"{name} ({units[0] if units else 'no avx2'}), {os.cpu_count()} cores"
+
+
+def made_with() -> dict[str, str]:
+    """The CPU, Python and the versions of LIBRARIES (those installed)."""
+    out = {"machine": cpu_description(), "python": platform.python_version()}
+    for lib in LIBRARIES:
+        try:
+            out[lib] = metadata.version(lib)
+        except metadata.PackageNotFoundError:
+            pass
+    return out

@@ -134,7 +134,9 @@ def commands(cfg: RunConfig) -> dict[str, list[list[str]]]:
         # (re)probe until the result holds the encoder this run trains on, not an earlier checkpoint
         out["probe"].append([*py, "pivot_r.encoders.probe", "--encoders", cfg.encoder, f"{cfg.encoder}:random",
                              "--default", cfg.encoder, "--threads", "1", "--force"])
-    if cfg.encoder == "simclip" and not (RESULTS_DIR / "encoder_variations.json").exists():
+    variations = RESULTS_DIR / "encoder_variations.json"
+    if cfg.encoder == "simclip" and (not variations.exists()
+                                     or json.loads(variations.read_text()).get("encoder") != cfg.encoder):
         # the same read-outs under every env variation: what the generalisation table's inputs lose
         out["probe"].append([*py, "pivot_r.encoders.variations", "--bank-workers", str(cfg.workers), "--threads",
                              str(cfg.workers)])

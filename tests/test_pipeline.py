@@ -1,4 +1,6 @@
 """The documented full run (`python -m pivot_r.pipeline`): which commands it runs, and its table restriction."""
+import json
+
 import pytest
 
 from pivot_r import pipeline
@@ -166,3 +168,17 @@ def test_a_waypoint_policy_is_a_named_variant_passed_to_training(capsys):
     assert "--waypoints" not in " ".join(pipeline.commands(pipeline.RunConfig())["train"][0])  # each model's own
     with pytest.raises(SystemExit):  # without a name it would resume the main run's checkpoints
         pipeline.main(["--dry-run", "--waypoints", "next"])
+
+
+def test_the_probe_stage_measures_the_encoder_under_the_variations_until_the_result_is_the_runs(tmp_path, monkeypatch):
+    monkeypatch.setattr(pipeline, "RESULTS_DIR", tmp_path)
+
+    def measures() -> bool:
+        return any("pivot_r.encoders.variations" in c for c in pipeline.commands(pipeline.RunConfig())["probe"])
+
+    assert measures()  # no result yet
+    result = tmp_path / "encoder_variations.json"
+    result.write_text(json.dumps({"encoder": "simclip:data/checkpoints/simclip-700.pt"}))
+    assert measures()  # another encoder's
+    result.write_text(json.dumps({"encoder": "simclip"}))
+    assert not measures()

@@ -14,8 +14,8 @@ from pathlib import Path
 LIBRARIES = ("numpy", "mujoco", "h5py", "torch")
 
 
-def cpu_description(cpuinfo: str | None = None) -> str:
-    """The CPU's model name and the widest matrix/vector unit it has, e.g. 'AMD EPYC (avx2), 2 cores'."""
+def _cpuinfo(cpuinfo: str | None) -> tuple[str, set[str]]:
+    """(model name, flags) from /proc/cpuinfo's text (read when None; empty where there is none)."""
     if cpuinfo is None:
         try:
             cpuinfo = Path("/proc/cpuinfo").read_text()
@@ -28,8 +28,18 @@ def cpu_description(cpuinfo: str | None = None) -> str:
             name = value.strip()
         elif key.strip() == "flags":
             flags = set(value.split())
-    units = [u for u in ("amx_bf16", "avx512f", "avx2") if u in flags][:1]
-    return f"{name} ({units[0] if units else 'no avx2'}), {os.cpu_count()} cores"
+    return name, flags
+
+
+def cpu_flags(cpuinfo: str | None = None) -> set[str]:
+    return _cpuinfo(cpuinfo)[1]
+
+
+def cpu_description(cpuinfo: str | None = None) -> str:
+    """The CPU's model name and the widest matrix/vector unit it has, e.g. 'AMD EPYC (avx2), 2 cores'."""
+    name, flags = _cpuinfo(cpuinfo)
+    unit = next((u for u in ("amx_bf16", "avx512f", "avx2") if u in flags), "no avx2")
+    return f"{name} ({unit}), {os.cpu_count()} cores"
 
 
 def made_with() -> dict[str, str]:

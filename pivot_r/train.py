@@ -38,6 +38,7 @@ from .config import smoke_or
 from .models import MODELS, make_model, model_class
 from .models.config import PRESETS, ModelConfig, get_preset
 from .models.prompt import PromptEncoder
+from .provenance import cpu_flags
 
 FORMAT = "pivot_r.policy_checkpoint"
 VERSION = 1
@@ -59,10 +60,7 @@ def step_seed(seed: int, step: int, rank: int) -> int:
 
 
 def cpu_has_amx() -> bool:
-    try:
-        return "amx_bf16" in Path("/proc/cpuinfo").read_text()
-    except OSError:
-        return False
+    return "amx_bf16" in cpu_flags()
 
 
 def resolve_precision(precision: str, device: torch.device) -> str:

@@ -67,6 +67,22 @@ def perceived_offset(tokens: torch.Tensor, index: torch.Tensor, grip: torch.Tens
     return (locate(keypoint_uv(tokens, k), k, coef) - grip) * (index >= 0)[:, None, None]
 
 
+def perceived_objects(tokens: torch.Tensor, grip: torch.Tensor, coef: torch.Tensor) -> torch.Tensor:
+    """Every catalogue object, perceived: (B, h, len(OBJECTS), 4) = (offset from the gripper in metres, the
+    probability that it is in view). The offset is zero where that probability is below one half, so an object
+    that is not in the scene adds nothing but its flag.
+
+    The same perception as `perceived_offset` without the choice of target: for a model that reads no primitive
+    (`ModelConfig.perceived_objects`), which object matters must come from the instruction."""
+    K, n = len(KEYPOINTS), len(OBJECTS)
+    frame = tokens[:, :, 0, tokens.shape[-1] - 3 * K:].float()                          # (B, h, 3K)
+    uv = frame[..., :2 * n].unflatten(-1, (n, 2))                                       # (B, h, n, 2)
+    in_view = frame[..., 2 * K:2 * K + n]                                               # (B, h, n)
+    xyz = torch.einsum("bhnf,nfc->bhnc", features(uv), coef)
+    offset = (xyz - grip[:, :, None]) * (in_view >= 0.5)[..., None]
+    return torch.cat([offset, in_view[..., None]], -1)
+
+
 def fit(uv: np.ndarray, position: np.ndarray, objects: np.ndarray) -> np.ndarray:
     """Per-object ridge maps (len(OBJECTS), 6, 3) from samples: uv (N, 2), world positions (N, 3), object ids (N,)."""
     x = features(torch.as_tensor(uv, dtype=torch.float64)).numpy()

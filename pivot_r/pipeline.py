@@ -50,7 +50,8 @@ class RunConfig:
     noise: float = 0.0                # collect --noise: DART-style noise on the actions the expert executes
     noise_kind: str = "white"         # collect --noise-kind: white or drift (pivot_r.expert)
     encoder: str = "simclip"
-    model_overrides: tuple[str, ...] = ()  # train --set KEY=VALUE for every model (a variant's change of preset)
+    # train --set KEY=VALUE for every model, MODEL:KEY=VALUE for one (a variant's change of preset)
+    model_overrides: tuple[str, ...] = ()
     # train --waypoints for every model: the scene module's target frames (the paper's ablation: "next" against
     # the primitive-completion frames); empty keeps each model's own (PIVOT-R pac+rsc, GR-1 next)
     waypoints: str = ""
@@ -78,6 +79,20 @@ class RunConfig:
             raise ValueError(f"a run name is letters, digits, - and _ only, not {self.name!r}")
         if self.dataset is None:
             self.dataset = DATA_DIR / (f"miniwave-{self.name}.hdf5" if self.name else "miniwave.hdf5")
+        for kv in self.model_overrides:
+            model, sep, _ = kv.partition("=")[0].rpartition(":")
+            if sep and model not in MODELS:
+                raise ValueError(f"--set {kv}: {model!r} is not a model; one of: {', '.join(MODELS)}")
+
+    def overrides_for(self, model: str) -> list[str]:
+        """The train --set KEY=VALUE settings of one model: those for every model, then its own."""
+        out = []
+        for kv in self.model_overrides:
+            key, eq, value = kv.partition("=")
+            owner, sep, key = key.rpartition(":")
+            if not sep or owner == model:
+                out.append(key + eq + value)
+        return out
 
     @property
     def run_name(self) -> str:
@@ -89,7 +104,7 @@ class RunConfig:
         changed = [f"{f.name} {getattr(self, f.name)}" for f in fields(self) if f.name not in NOT_RESULTS
                    and f.name != "model_overrides" and getattr(self, f.name) != getattr(main, f.name)]
         changed += [f"train --set {kv}" for kv in self.model_overrides]
-        budget = any(kv.split("=")[0].strip() in ("steps", "batch_size") for kv in self.model_overrides)
+        budget = any(kv.split("=")[0].split(":")[-1].strip() in ("steps", "batch_size") for kv in self.model_overrides)
         kept = "encoder, preset, evaluation seeds" if budget else "encoder, preset, training budget, evaluation seeds"
         return (f"the main run with {', '.join(changed) or 'nothing changed'}, on {Path(self.dataset).name}; "
                 f"everything else ({kept}) as the main run")
@@ -152,7 +167,7 @@ def commands(cfg: RunConfig) -> dict[str, list[list[str]]]:
                              "--image-encoder", cfg.encoder, "--seed", str(cfg.train_seed),
                              "--out", str(cfg.ckpt(m).parent), "--resume",
                              *(["--waypoints", cfg.waypoints] if cfg.waypoints else []),
-                             *[a for kv in cfg.model_overrides for a in ("--set", kv)]])
+                             *[a for kv in cfg.overrides_for(m) for a in ("--set", kv)]])
     # every model's main-table run first, then the generalisation runs: a run cut short still has a main table
     for variation, levels in [("seen", ["1", "2", "3", "4"])] + [(v, ["2", "3", "4"]) for v in cfg.variations
                                                                  if v != "seen"]:
@@ -214,7 +229,8 @@ def main(argv=None) -> int:
                    help="collect --noise-kind: white (every step, every motion axis) or drift (a slow x, y bias "
                         "while travelling to something)")
     p.add_argument("--set", dest="model_overrides", action="append", default=[], metavar="KEY=VALUE",
-                   help="a preset field for every model's training (train --set), e.g. label_sigma=0.02")
+                   help="a preset field for every model's training (train --set), e.g. label_sigma=0.02; "
+                        "MODEL:KEY=VALUE for one model's, e.g. gr1:perceived_target=false")
     p.add_argument("--waypoints", default=d.waypoints or None, choices=POLICIES,
                    help="every model's waypoint policy (train --waypoints); default each model's own")
     p.add_argument("--variations", nargs="+", default=list(d.variations), choices=VARIATIONS,

@@ -268,12 +268,12 @@ def train(args) -> dict:
     precision = resolve_precision(args.precision, device)
     torch.set_num_threads(args.threads or max(1, _cores() // dist.world))
     cfg0 = _preset(args)
-    if cfg0.perceived_target and args.image_encoder.split(":")[0] != "simclip":
+    if cfg0.localises and args.image_encoder.split(":")[0] != "simclip":
         # the localiser reads SimCLIP's keypoint channels; another encoder's last channels would be read as if
         # they were keypoints, silently
-        raise SystemExit(f"perceived_target (on in the cpu preset) reads SimCLIP's keypoints, which "
-                         f"{args.image_encoder} has none of: use --image-encoder simclip, or --set "
-                         "perceived_target=false for the paper's inputs")
+        raise SystemExit(f"perceived_target (on in the cpu preset) and perceived_objects read SimCLIP's "
+                         f"keypoints, which {args.image_encoder} has none of: use --image-encoder simclip, or --set "
+                         "perceived_target=false (and perceived_objects=false) for the paper's inputs")
     waypoints = args.waypoints or model_class(args.model).default_waypoints
     dataset_path = Path(args.dataset)
     out = Path(args.out)
@@ -307,7 +307,7 @@ def train(args) -> dict:
     model.fit_statistics(np.concatenate([m["actions"] for m in train_set.meta.values()]),
                          np.concatenate([m["state"] for m in train_set.meta.values()]))
     localiser_report = None
-    if cfg.perceived_target:  # deterministic (a least-squares fit), so a resumed run fits the same maps again
+    if cfg.localises:  # deterministic (a least-squares fit), so a resumed run fits the same maps again
         coef, localiser_report = localiser.fit_on_demos(dataset_path, list(train_set.meta), list(val_set.meta), frames)
         model.fit_localiser(coef)
         if dist.main:

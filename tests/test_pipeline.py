@@ -150,6 +150,17 @@ def test_a_variant_can_change_the_preset_of_every_model(capsys):
     assert "train --set state_frame_channels=42" in cfg.describe()
 
 
+def test_a_setting_can_be_one_models_own():
+    """MODEL:KEY=VALUE reaches that model's training only, after the settings for every model."""
+    cfg = pipeline.RunConfig(name="objects", model_overrides=("perceived_objects=true", "gr1:perceived_target=false"))
+    train = {line[line.index("--model") + 1]: line for line in pipeline.commands(cfg)["train"]}
+    assert train["gr1"][-4:] == ["--set", "perceived_objects=true", "--set", "perceived_target=false"]
+    assert train["pivot_r"][-2:] == ["--set", "perceived_objects=true"] and "perceived_target=false" not in train["rt1"]
+    assert "train --set gr1:perceived_target=false" in cfg.describe()
+    with pytest.raises(ValueError, match="not a model"):
+        pipeline.RunConfig(name="x", model_overrides=("gpt:steps=3",))
+
+
 def test_a_training_seed_is_a_named_variant_with_its_own_checkpoints(capsys):
     assert pipeline.main(["--dry-run", "--models", "gr1", "--name", "s1", "--train-seed", "1"]) == 0
     [train] = [line for line in capsys.readouterr().out.splitlines() if line.startswith("[pipeline] train:")]

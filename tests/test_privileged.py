@@ -122,3 +122,50 @@ def test_a_perceived_target_model_trains_and_is_not_privileged(pick_cache, tmp_p
     with pytest.raises(ValueError, match="choose one"):
         tr.main(["--model", "pivot_r", "--preset", "smoke", "--dry-run", "--set", "perceived_target=true",
                  "--set", "privileged_target=true"])
+
+
+def test_perceived_objects_place_every_object_in_view_and_zero_the_rest():
+    """Every catalogue object's offset from the gripper through the same maps, kept only where it is in view."""
+    import torch
+
+    from pivot_r import localiser
+
+    K, n = len(localiser.KEYPOINTS), len(localiser.OBJECTS)
+    tokens = torch.zeros(1, 2, 49, 10 + 3 * K)
+    tokens[0, :, :, 10 + 2 * 4: 10 + 2 * 4 + 2] = torch.tensor([0.25, -0.5])  # object 4 at (0.25, -0.5)...
+    tokens[0, :, :, 10 + 2 * K + 4] = 0.9                                     # ...and in view
+    tokens[0, :, :, 10 + 2 * 7: 10 + 2 * 7 + 2] = torch.tensor([0.5, 0.5])    # object 7 located, but not in view
+    tokens[0, :, :, 10 + 2 * K + 7] = 0.2
+    coef = torch.zeros(n, localiser.FEATURES, 3)
+    coef[:, 1, 0] = coef[:, 2, 1] = coef[:, 0, 2] = 1.0                       # xyz = (u, v, 1)
+    seen = localiser.perceived_objects(tokens, torch.full((1, 2, 3), 0.1), coef)
+    assert seen.shape == (1, 2, n, 4)
+    assert torch.allclose(seen[0, :, 4], torch.tensor([[0.15, -0.6, 0.9, 0.9]] * 2))
+    assert torch.equal(seen[0, :, 7, :3], torch.zeros(2, 3)) and torch.allclose(seen[0, :, 7, 3], torch.tensor(0.2))
+    # object 4's entry is the perceived target's offset when a primitive names it
+    off = localiser.perceived_offset(tokens, torch.tensor([4]), torch.full((1, 2, 3), 0.1), coef)
+    assert torch.allclose(seen[0, :, 4, :3], off[0])
+
+
+def test_a_baseline_with_perceived_objects_trains_and_reads_them(pick_cache, tmp_path):
+    """GR-1 without the primitive's choice of target: its state reads every object, and no target index."""
+    import torch
+
+    from pivot_r import localiser, train as tr
+    from pivot_r.policy import PolicyRunner
+
+    out = tmp_path / "run"
+    assert tr.main(["--model", "gr1", "--preset", "smoke", "--dataset", str(pick_cache["dataset"]),
+                    "--cache", str(pick_cache["cache"]), "--image-encoder", ENCODER, "--out", str(out),
+                    "--steps", "3", "--threads", "1", "--set", "perceived_objects=true"]) == 0
+    runner = PolicyRunner.from_checkpoint(out / "last.pt")
+    assert runner.model.cfg.perceived_objects and not runner.model.cfg.perceived_target
+    assert runner.model.stem.localiser_maps.abs().sum() > 0
+    runner.observe({"rgb": np.zeros((64, 64, 3), np.uint8), "state": np.zeros(7, np.float32)})
+    batch = runner.batch("pick up the apple", "close to the apple")
+    assert "target_index" not in batch
+    # the state token reads the frames' keypoint channels (without perceived_objects it reads only S_t)
+    moved = batch["obs_tokens"].clone()
+    moved[..., -3 * len(localiser.KEYPOINTS):] = 0.75     # every keypoint elsewhere, every object in view
+    with torch.no_grad():
+        assert not torch.allclose(runner.model.stem.state(batch), runner.model.stem.state({**batch, "obs_tokens": moved}))

@@ -53,12 +53,13 @@ class InputStem(nn.Module):
         self.patch_pos = nn.Parameter(torch.zeros(cfg.num_tokens, d))
         self.frame_pos = nn.Parameter(torch.zeros(cfg.history + 1, d))  # index h: the predicted future frame
         self.text_segment = nn.Parameter(torch.zeros(2, d))     # 0: primitive + target, 1: instruction
-        state_in = cfg.history * (cfg.state_dim + cfg.state_frame_channels + cfg.target_channels)
+        objects = 4 * len(localiser.OBJECTS) if cfg.perceived_objects else 0   # offset + in-view, per object
+        state_in = cfg.history * (cfg.state_dim + cfg.state_frame_channels + cfg.target_channels + objects)
         self.state_mlp = nn.Sequential(nn.Linear(state_in, d), nn.GELU(), nn.Linear(d, d))
         # state statistics of the training set (set by Policy.fit_statistics; part of the checkpoint)
         self.register_buffer("state_mean", torch.zeros(cfg.state_dim))
         self.register_buffer("state_std", torch.ones(cfg.state_dim))
-        if cfg.perceived_target:  # the keypoint-to-table maps (set by Policy.fit_localiser; part of the checkpoint)
+        if cfg.localises:  # the keypoint-to-table maps (set by Policy.fit_localiser; part of the checkpoint)
             self.register_buffer("localiser_maps", torch.zeros(len(localiser.OBJECTS), localiser.FEATURES, 3))
         self.apply(init_weights)
         for p in (self.patch_pos, self.frame_pos, self.text_segment):
@@ -85,7 +86,8 @@ class InputStem(nn.Module):
         """One token (B, 1, d): MLP(S_{t-h+1..t}) on standardised states (B, h, 7); with `state_frame_channels`,
         each frame's frame-level channels (read from its first token, raw) beside its state; with
         `privileged_target` or `perceived_target`, each step's target offset (B, h, 3) in units of
-        `privileged.SCALE_M`."""
+        `privileged.SCALE_M`; with `perceived_objects`, every catalogue object's offset (same units) and in-view
+        probability."""
         raw = batch["state"].float()
         s = (raw - self.state_mean) / self.state_std
         n = self.cfg.state_frame_channels
@@ -97,6 +99,10 @@ class InputStem(nn.Module):
             offset = localiser.perceived_offset(batch["obs_tokens"], batch["target_index"], raw[..., :3],
                                                 self.localiser_maps)
             s = torch.cat([s, offset / privileged.SCALE_M], -1)
+        if self.cfg.perceived_objects:
+            seen = localiser.perceived_objects(batch["obs_tokens"], raw[..., :3], self.localiser_maps)
+            seen = torch.cat([seen[..., :3] / privileged.SCALE_M, seen[..., 3:]], -1)
+            s = torch.cat([s, seen.flatten(2)], -1)
         return self.state_mlp(s.reshape(len(s), -1))[:, None]
 
 

@@ -51,6 +51,9 @@ class ModelConfig:
     #                                  simulator, joins each S_t: is perception the limit? (pivot_r.privileged)
     perceived_target: bool = False  # the same vector, perceived: the named object's SimCLIP keypoint mapped to the
     #                                 table, minus the gripper's state (pivot_r.localiser; needs SimCLIP tokens)
+    perceived_objects: bool = False  # every catalogue object's perceived offset from the gripper and in-view
+    #                                  probability join each S_t: the perception of perceived_target without its
+    #                                  choice of target, for models that read no primitive (pivot_r.localiser)
     use_primitive: bool | None = None  # primitive in the prompt? None: the model's own default (PIVOT-R yes,
     #                                    the baselines no, as in the paper where only PIVOT-R has a parser)
     scene_residual: bool = True     # F_M' = O_t + change: "nothing moves" is the starting guess, not zeros
@@ -107,7 +110,8 @@ class ModelConfig:
             if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v <= high:
                 raise ValueError(f"ModelConfig.{name} must be an integer in [0, {high}] (token_dim {self.token_dim}), "
                                  f"not {v!r}")
-        for name in ("privileged_target", "perceived_target", "action_prompt", "waypoint_position"):
+        for name in ("privileged_target", "perceived_target", "perceived_objects", "action_prompt",
+                     "waypoint_position"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"ModelConfig.{name} must be True or False, not {getattr(self, name)!r}")
         if self.privileged_target and self.perceived_target:
@@ -125,6 +129,11 @@ class ModelConfig:
     def target_channels(self) -> int:
         """Channels per step of the gripper-to-target vector (privileged or perceived) beside S_t."""
         return 3 if self.privileged_target or self.perceived_target else 0
+
+    @property
+    def localises(self) -> bool:
+        """Does the model map SimCLIP keypoints to table positions (and so carry the localiser's maps)?"""
+        return self.perceived_target or self.perceived_objects
 
     @property
     def ffn_hidden(self) -> int:

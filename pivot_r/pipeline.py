@@ -145,12 +145,13 @@ def commands(cfg: RunConfig) -> dict[str, list[list[str]]]:
                                 "--frames", "20000", "--bank-workers", str(cfg.workers), "--threads",
                                 str(cfg.workers), "--out", str(simclip), "--resume"])
     probe = RESULTS_DIR / "encoder_probe.json"
-    if not probe.exists() or cfg.encoder not in json.loads(probe.read_text()).get("encoders", {}):
+    # the probes are the main run's results: a variant (its own --encoder included) never rewrites them
+    if not cfg.name and (not probe.exists() or cfg.encoder not in json.loads(probe.read_text()).get("encoders", {})):
         # (re)probe until the result holds the encoder this run trains on, not an earlier checkpoint
         out["probe"].append([*py, "pivot_r.encoders.probe", "--encoders", cfg.encoder, f"{cfg.encoder}:random",
                              "--default", cfg.encoder, "--threads", "1", "--force"])
     variations = RESULTS_DIR / "encoder_variations.json"
-    if cfg.encoder == "simclip" and (not variations.exists()
+    if not cfg.name and cfg.encoder == "simclip" and (not variations.exists()
                                      or json.loads(variations.read_text()).get("encoder") != cfg.encoder):
         # the same read-outs under every env variation: what the generalisation table's inputs lose
         out["probe"].append([*py, "pivot_r.encoders.variations", "--bank-workers", str(cfg.workers), "--threads",
@@ -236,6 +237,9 @@ def main(argv=None) -> int:
     p.add_argument("--variations", nargs="+", default=list(d.variations), choices=VARIATIONS,
                    help="evaluation conditions (seen: the main table; the rest: the generalisation table)")
     p.add_argument("--parser", default=d.parser, choices=["oracle", "grounded"])
+    p.add_argument("--encoder", default=d.encoder,
+                   help="the frozen image encoder (train --image-encoder); default simclip, the pretrain stage's "
+                        "data/checkpoints/simclip.pt; another is a variant (e.g. simclip:data/checkpoints/x.pt)")
     p.add_argument("--pretrain-steps", type=int, default=d.pretrain_steps, help="SimCLIP pretraining steps")
     p.add_argument("--eval-episodes", type=int, default=d.eval_episodes)
     p.add_argument("--train-seed", type=int, default=d.train_seed,
@@ -251,6 +255,9 @@ def main(argv=None) -> int:
     if args.train_seed != d.train_seed and not args.name:
         p.error("another --train-seed is a variant of the main run: give it a --name (e.g. --name s1), so its "
                 "checkpoints do not resume the main run's")
+    if args.encoder != d.encoder and not args.name:
+        p.error("another --encoder is a variant of the main run: give it a --name, so its checkpoints do not resume "
+                "the main run's")
     if args.waypoints and not args.name:
         p.error("another --waypoints is a variant of the main run: give it a --name (e.g. --name next-frame), so "
                 "its checkpoints do not resume the main run's")
@@ -262,7 +269,8 @@ def main(argv=None) -> int:
                         models=tuple(args.models), train_procs=args.train_procs, noise=args.noise,
                         noise_kind=args.noise_kind, train_seed=args.train_seed,
                         variations=tuple(v for v in VARIATIONS if v in args.variations), name=args.name,
-                        model_overrides=tuple(args.model_overrides), waypoints=args.waypoints or "")
+                        model_overrides=tuple(args.model_overrides), waypoints=args.waypoints or "",
+                        encoder=args.encoder)
     except ValueError as e:
         p.error(str(e))
     command = "python -m pivot_r.pipeline " + " ".join(sys.argv[1:] if argv is None else argv)

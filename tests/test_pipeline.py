@@ -193,3 +193,16 @@ def test_the_probe_stage_measures_the_encoder_under_the_variations_until_the_res
     assert measures()  # another encoder's
     result.write_text(json.dumps({"encoder": "simclip"}))
     assert not measures()
+
+
+def test_another_encoder_is_a_variant_that_trains_on_it_and_leaves_the_probes_alone(tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr(pipeline, "RESULTS_DIR", tmp_path)  # no probe result: the main run would probe
+    spec = "simclip:data/checkpoints/simclip-700.pt"
+    assert pipeline.main(["--dry-run", "--models", "gr1", "--name", "s700", "--encoder", spec]) == 0
+    out = capsys.readouterr().out
+    [train] = [line for line in out.splitlines() if line.startswith("[pipeline] train:")]
+    assert f"--image-encoder {spec} " in train and "checkpoints/cpu-s700/gr1" in train
+    assert "[pipeline] probe:" not in out and f"encoder {spec}" in pipeline.RunConfig(name="s", encoder=spec).describe()
+    assert pipeline.commands(pipeline.RunConfig())["probe"]      # the main run does probe
+    with pytest.raises(SystemExit):  # without a name it would resume the main run's checkpoints
+        pipeline.main(["--dry-run", "--encoder", spec])

@@ -105,7 +105,8 @@ class RunConfig:
                    and f.name != "model_overrides" and getattr(self, f.name) != getattr(main, f.name)]
         changed += [f"train --set {kv}" for kv in self.model_overrides]
         budget = any(kv.split("=")[0].split(":")[-1].strip() in ("steps", "batch_size") for kv in self.model_overrides)
-        kept = "encoder, preset, evaluation seeds" if budget else "encoder, preset, training budget, evaluation seeds"
+        kept = ", ".join(k for k, changed in (("encoder", self.encoder != main.encoder), ("preset", False),
+                                              ("training budget", budget), ("evaluation seeds", False)) if not changed)
         return (f"the main run with {', '.join(changed) or 'nothing changed'}, on {Path(self.dataset).name}; "
                 f"everything else ({kept}) as the main run")
 

@@ -206,3 +206,8 @@ def test_another_encoder_is_a_variant_that_trains_on_it_and_leaves_the_probes_al
     assert pipeline.commands(pipeline.RunConfig())["probe"]      # the main run does probe
     with pytest.raises(SystemExit):  # without a name it would resume the main run's checkpoints
         pipeline.main(["--dry-run", "--encoder", spec])
+
+
+def test_a_variant_on_another_encoder_does_not_claim_the_main_runs_encoder():
+    text = pipeline.RunConfig(name="s", encoder="simclip:x.pt", model_overrides=("steps=10",)).describe()
+    assert text.endswith("everything else (preset, evaluation seeds) as the main run")

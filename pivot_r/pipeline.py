@@ -125,6 +125,21 @@ class RunConfig:
         return self.evals / f"{model}-{self.parser}" / variation
 
 
+def unfinished_encoder(cfg: RunConfig) -> str | None:
+    """Why the run's SimCLIP is not ready to train on (a pretraining cut short), or None. The pretrain stage saves
+    its checkpoint as it goes, so a --stages train alone could otherwise train on a half-pretrained encoder."""
+    path = DATA_DIR / "checkpoints" / "simclip.pt"
+    if cfg.encoder != "simclip" or not path.exists():
+        return None  # another encoder is the caller's choice; a missing one is train's own error
+    import torch
+
+    steps = torch.load(path, map_location="cpu", weights_only=True).get("train", {}).get("steps", 0)
+    if steps < cfg.pretrain_steps:
+        return (f"{path} is pretrained for {steps} of {cfg.pretrain_steps} steps: run the pretrain stage to finish it "
+                "(it resumes), or pass --encoder simclip:<path> to train on another")
+    return None
+
+
 def commands(cfg: RunConfig) -> dict[str, list[list[str]]]:
     """The command lines of every stage, in order."""
     py = [*cfg.python, "-m"]
@@ -285,6 +300,10 @@ def main(argv=None) -> int:
             if not args.dry_run:
                 write_tables(cfg, command)
             continue
+        problem = unfinished_encoder(cfg) if stage == "train" and not args.dry_run else None
+        if problem:
+            print(f"[pipeline] train: {problem}", file=sys.stderr)
+            return 2
         for cmd in plan[stage]:
             print(f"[pipeline] {stage}: {shlex.join(cmd)}", flush=True)
             if args.dry_run:

@@ -211,3 +211,15 @@ def test_another_encoder_is_a_variant_that_trains_on_it_and_leaves_the_probes_al
 def test_a_variant_on_another_encoder_does_not_claim_the_main_runs_encoder():
     text = pipeline.RunConfig(name="s", encoder="simclip:x.pt", model_overrides=("steps=10",)).describe()
     assert text.endswith("everything else (preset, evaluation seeds) as the main run")
+
+
+def test_training_refuses_a_simclip_whose_pretraining_was_cut_short(tmp_path, monkeypatch, capsys):
+    import torch
+
+    monkeypatch.setattr(pipeline, "DATA_DIR", tmp_path)
+    (tmp_path / "checkpoints").mkdir()
+    torch.save({"train": {"steps": 80}}, tmp_path / "checkpoints" / "simclip.pt")
+    assert pipeline.main(["--stages", "train", "--models", "gr1"]) == 2
+    assert "pretrained for 80 of 2943 steps" in capsys.readouterr().err
+    assert pipeline.unfinished_encoder(pipeline.RunConfig(pretrain_steps=80)) is None
+    assert pipeline.unfinished_encoder(pipeline.RunConfig(name="s", encoder="simclip:other.pt")) is None

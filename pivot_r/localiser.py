@@ -38,14 +38,16 @@ def target_index(primitive_text: str) -> int:
     return -1
 
 
-def keypoint_uv(tokens: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
-    """(B, h, 49, D) SimCLIP tokens and (B,) object indices (>= 0) -> (B, h, 2) that object's image location.
+def frame_keypoints(tokens: torch.Tensor) -> torch.Tensor:
+    """(B, h, 49, D) SimCLIP tokens -> (B, h, 3K): their frame-level channels, the last 3K of every token,
+    (u_0, v_0, ..., u_{K-1}, v_{K-1}, in-view_0, ..., in-view_{K-1})."""
+    return tokens[:, :, 0, tokens.shape[-1] - 3 * len(KEYPOINTS):].float()
 
-    The last 3K channels of every token are (u_0, v_0, ..., u_{K-1}, v_{K-1}, in-view_0, ..., in-view_{K-1})."""
-    K = len(KEYPOINTS)
-    first = tokens.shape[-1] - 3 * K
-    cols = first + 2 * index[:, None] + torch.arange(2, device=tokens.device)[None]       # (B, 2)
-    frame = tokens[:, :, 0].float()                                                       # (B, h, D)
+
+def keypoint_uv(tokens: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
+    """(B, h, 49, D) SimCLIP tokens and (B,) object indices (>= 0) -> (B, h, 2) that object's image location."""
+    frame = frame_keypoints(tokens)
+    cols = 2 * index[:, None] + torch.arange(2, device=tokens.device)[None]               # (B, 2)
     return torch.gather(frame, 2, cols[:, None].expand(-1, frame.shape[1], -1))
 
 
@@ -75,10 +77,10 @@ def perceived_objects(tokens: torch.Tensor, grip: torch.Tensor, coef: torch.Tens
     The same perception as `perceived_offset` without the choice of target: for a model that reads no primitive
     (`ModelConfig.perceived_objects`), which object matters must come from the instruction."""
     K, n = len(KEYPOINTS), len(OBJECTS)
-    frame = tokens[:, :, 0, tokens.shape[-1] - 3 * K:].float()                          # (B, h, 3K)
-    uv = frame[..., :2 * n].unflatten(-1, (n, 2))                                       # (B, h, n, 2)
+    frame = frame_keypoints(tokens)
+    uv = frame[..., :2 * n].unflatten(-1, (n, 1, 2))                                    # (B, h, n, 1, 2)
     in_view = frame[..., 2 * K:2 * K + n]                                               # (B, h, n)
-    xyz = torch.einsum("bhnf,nfc->bhnc", features(uv), coef)
+    xyz = locate(uv, torch.arange(n, device=tokens.device), coef)[..., 0, :]            # (B, h, n, 3)
     offset = (xyz - grip[:, :, None]) * (in_view >= 0.5)[..., None]
     return torch.cat([offset, in_view[..., None]], -1)
 

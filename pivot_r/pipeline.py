@@ -80,19 +80,13 @@ class RunConfig:
         if self.dataset is None:
             self.dataset = DATA_DIR / (f"miniwave-{self.name}.hdf5" if self.name else "miniwave.hdf5")
         for kv in self.model_overrides:
-            model, sep, _ = kv.partition("=")[0].rpartition(":")
-            if sep and model not in MODELS:
-                raise ValueError(f"--set {kv}: {model!r} is not a model; one of: {', '.join(MODELS)}")
+            owner, _ = split_setting(kv)
+            if owner and owner not in MODELS:
+                raise ValueError(f"--set {kv}: {owner!r} is not a model; one of: {', '.join(MODELS)}")
 
     def overrides_for(self, model: str) -> list[str]:
         """The train --set KEY=VALUE settings of one model: those for every model, then its own."""
-        out = []
-        for kv in self.model_overrides:
-            key, eq, value = kv.partition("=")
-            owner, sep, key = key.rpartition(":")
-            if not sep or owner == model:
-                out.append(key + eq + value)
-        return out
+        return [setting for owner, setting in map(split_setting, self.model_overrides) if owner in ("", model)]
 
     @property
     def run_name(self) -> str:
@@ -104,7 +98,8 @@ class RunConfig:
         changed = [f"{f.name} {getattr(self, f.name)}" for f in fields(self) if f.name not in NOT_RESULTS
                    and f.name != "model_overrides" and getattr(self, f.name) != getattr(main, f.name)]
         changed += [f"train --set {kv}" for kv in self.model_overrides]
-        budget = any(kv.split("=")[0].split(":")[-1].strip() in ("steps", "batch_size") for kv in self.model_overrides)
+        budget = any(setting.split("=")[0].strip() in ("steps", "batch_size")
+                     for _, setting in map(split_setting, self.model_overrides))
         kept = ", ".join(k for k, changed in (("encoder", self.encoder != main.encoder), ("preset", False),
                                               ("training budget", budget), ("evaluation seeds", False)) if not changed)
         return (f"the main run with {', '.join(changed) or 'nothing changed'}, on {Path(self.dataset).name}; "
@@ -125,10 +120,22 @@ class RunConfig:
         return self.evals / f"{model}-{self.parser}" / variation
 
 
+def split_setting(kv: str) -> tuple[str, str]:
+    """"gr1:steps=3" -> ("gr1", "steps=3"); "steps=3" -> ("", "steps=3"): the model a --set is for, and the setting."""
+    key, eq, value = kv.partition("=")
+    owner, _, key = key.rpartition(":")
+    return owner, key + eq + value
+
+
+def simclip_checkpoint() -> Path:
+    """The pretrain stage's SimCLIP, the encoder `simclip` names (a function: tests move DATA_DIR)."""
+    return DATA_DIR / "checkpoints" / "simclip.pt"
+
+
 def unfinished_encoder(cfg: RunConfig) -> str | None:
     """Why the run's SimCLIP is not ready to train on (a pretraining cut short), or None. The pretrain stage saves
     its checkpoint as it goes, so a --stages train alone could otherwise train on a half-pretrained encoder."""
-    path = DATA_DIR / "checkpoints" / "simclip.pt"
+    path = simclip_checkpoint()
     if cfg.encoder != "simclip" or not path.exists():
         return None  # another encoder is the caller's choice; a missing one is train's own error
     import torch
@@ -143,7 +150,7 @@ def unfinished_encoder(cfg: RunConfig) -> str | None:
 def commands(cfg: RunConfig) -> dict[str, list[list[str]]]:
     """The command lines of every stage, in order."""
     py = [*cfg.python, "-m"]
-    simclip = DATA_DIR / "checkpoints" / "simclip.pt"
+    simclip = simclip_checkpoint()
     out: dict[str, list[list[str]]] = {s: [] for s in STAGES}
     if not cfg.dataset.exists():
         per_skill = [f"{k}={n}" for k, n in cfg.episodes_per_skill.items()]

@@ -53,7 +53,8 @@ class ModelConfig:
     #                                 table, minus the gripper's state (pivot_r.localiser; needs SimCLIP tokens)
     perceived_objects: bool = False  # every catalogue object's perceived offset from the gripper and in-view
     #                                  probability join each S_t: the perception of perceived_target without its
-    #                                  choice of target, for models that read no primitive (pivot_r.localiser)
+    #                                  choice of target, for models that read no primitive (pivot_r.localiser).
+    #                                  Measured: it left GR-1 below the paper's inputs (README, the screen)
     use_primitive: bool | None = None  # primitive in the prompt? None: the model's own default (PIVOT-R yes,
     #                                    the baselines no, as in the paper where only PIVOT-R has a parser)
     scene_residual: bool = True     # F_M' = O_t + change: "nothing moves" is the starting guess, not zeros

@@ -21,13 +21,15 @@ import time
 
 import torch
 
-from . import config, train
-from .collect import collect, format_summary
-from .encoders import make_image_encoder, simclip
-from .encoders.cache import build_cache
-from .evaluate import evaluate_checkpoint, main_table
-from .sim.skills import LEVELS, SKILLS
-from .viz.training import main_frame
+from pivot_r.core import config
+from pivot_r.training import train
+from pivot_r.dataset.collect import collect, format_summary
+from pivot_r.encoders import make_image_encoder, simclip
+from pivot_r.encoders.cache import build_cache
+from pivot_r.evaluation.evaluate import evaluate_checkpoint
+from pivot_r.evaluation.tables import main_table
+from pivot_r.sim.skills import LEVELS, SKILLS
+from pivot_r.viz.training import main_frame
 
 MODELS = ("pivot_r", "rt1")
 

@@ -28,9 +28,9 @@ import sys
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 
-from .atomic import write_json
-from .config import DATA_DIR, RESULTS_DIR
-from .waypoints import POLICIES
+from pivot_r.core.io import write_json
+from pivot_r.core.config import DATA_DIR, RESULTS_DIR
+from pivot_r.dataset.waypoints import POLICIES
 
 MODELS = ("pivot_r", "rt1", "bcz", "gr1")
 VARIATIONS = ("seen", "unseen_table", "changing_light", "more_distractors")
@@ -48,7 +48,7 @@ class RunConfig:
     # object-relative skills lowered every model's mean at this budget (README, "More demonstrations")
     episodes_per_skill: dict[str, int] = field(default_factory=dict)
     noise: float = 0.0                # collect --noise: DART-style noise on the actions the expert executes
-    noise_kind: str = "white"         # collect --noise-kind: white or drift (pivot_r.expert)
+    noise_kind: str = "white"         # collect --noise-kind: white or drift (pivot_r.expert.demonstrator)
     encoder: str = "simclip"
     # train --set KEY=VALUE for every model, MODEL:KEY=VALUE for one (a variant's change of preset)
     model_overrides: tuple[str, ...] = ()
@@ -171,13 +171,13 @@ def commands(cfg: RunConfig) -> dict[str, list[list[str]]]:
     # the probes are the main run's results: a variant (its own --encoder included) never rewrites them
     if not cfg.name and (not probe.exists() or cfg.encoder not in json.loads(probe.read_text()).get("encoders", {})):
         # (re)probe until the result holds the encoder this run trains on, not an earlier checkpoint
-        out["probe"].append([*py, "pivot_r.encoders.probe", "--encoders", cfg.encoder, f"{cfg.encoder}:random",
+        out["probe"].append([*py, "pivot_r.experiments.encoder_probe", "--encoders", cfg.encoder, f"{cfg.encoder}:random",
                              "--default", cfg.encoder, "--threads", "1", "--force"])
     variations = RESULTS_DIR / "encoder_variations.json"
     if not cfg.name and cfg.encoder == "simclip" and (not variations.exists()
                                      or json.loads(variations.read_text()).get("encoder") != cfg.encoder):
         # the same read-outs under every env variation: what the generalisation table's inputs lose
-        out["probe"].append([*py, "pivot_r.encoders.variations", "--bank-workers", str(cfg.workers), "--threads",
+        out["probe"].append([*py, "pivot_r.experiments.encoder_variations", "--bank-workers", str(cfg.workers), "--threads",
                              str(cfg.workers)])
     # one process with a thread per core trained the cpu preset 1.5x faster here than torchrun's two one-thread
     # processes (their gradient all-reduce and half batches cost more than the second thread does)
@@ -207,8 +207,7 @@ def write_tables(cfg: RunConfig, command: str) -> list[Path]:
     """main_table.json from the level 1-4 runs under `seen`, generalization.json from levels 2-4 under each
     variation (`seen` is then its levels 2-4 only, as in the paper). A table whose runs are not all finished
     is not written (and says so); the other one still is."""
-    from .evaluate import (RESULTS_NAME, ablation_table, generalization_table, load_summary, main_table,
-                           restrict_levels)
+    from pivot_r.evaluation.tables import RESULTS_NAME, ablation_table, generalization_table, load_summary, main_table, restrict_levels
 
     def finished(variations):
         missing = [cfg.eval_dir(m, v) for m in cfg.models for v in variations

@@ -31,7 +31,7 @@ def fast_env():
 
 @pytest.fixture(scope="session")
 def small_dataset(tmp_path_factory):
-    from pivot_r.collect import collect
+    from pivot_r.dataset.collect import collect
 
     out = tmp_path_factory.mktemp("data") / "small.hdf5"
     summary = collect([1, 2], ["pick", "push_front"], 1, seed=3, out=out, workers=1, image_size=64,
@@ -44,7 +44,7 @@ def small_dataset(tmp_path_factory):
 def pick_cache(tmp_path_factory):
     """3 level-1 pick demos at 64 px (one of them valid) and their feature cache under SimCLIP's random init: what
     the training tests and the training plots train on."""
-    from pivot_r.collect import collect
+    from pivot_r.dataset.collect import collect
     from pivot_r.encoders import make_image_encoder
     from pivot_r.encoders.cache import build_cache
 

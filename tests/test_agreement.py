@@ -1,6 +1,6 @@
-"""On-policy agreement with the expert (pivot_r.agreement), on the two reference policies."""
-from pivot_r.agreement import AgreementConfig, agreement, compare, divergence, format_summary, summarize
-from pivot_r.expert_policy import ExpertPolicy, ZeroPolicy
+"""On-policy agreement with the expert (pivot_r.experiments.agreement), on the two reference policies."""
+from pivot_r.experiments.agreement import AgreementConfig, agreement, compare, divergence, format_summary, summarize
+from pivot_r.expert.policy import ExpertPolicy, ZeroPolicy
 
 SMALL = dict(levels=(1,), skills=("pick", "push_front"), episodes=2, image_size=64)
 

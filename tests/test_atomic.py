@@ -1,10 +1,10 @@
-"""Whole-or-nothing writes (pivot_r.atomic)."""
+"""Whole-or-nothing writes (pivot_r.core.io)."""
 import json
 import os
 
 import pytest
 
-from pivot_r.atomic import write_json
+from pivot_r.core.io import write_json
 
 
 def test_write_json_replaces_the_file_and_leaves_no_temporary(tmp_path):

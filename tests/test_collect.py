@@ -15,8 +15,9 @@ from pathlib import Path
 import h5py
 import pytest
 
-from pivot_r import collect as col, workpool
-from pivot_r.data import load_demo
+from pivot_r.dataset import collect as col
+from pivot_r.core import workpool
+from pivot_r.dataset.hdf5 import load_demo
 
 TINY = ["--levels", "1", "--skills", "pick", "--image-size", "32"]
 CORES = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)

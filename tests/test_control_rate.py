@@ -6,8 +6,9 @@ import json
 import numpy as np
 import pytest
 
-from pivot_r import config, data
-from pivot_r.collect import collect
+from pivot_r.core import config
+from pivot_r.dataset import hdf5 as data
+from pivot_r.dataset.collect import collect
 from pivot_r.sim import skills
 from pivot_r.sim.env import EnvConfig, MiniWaveEnv
 

@@ -7,7 +7,8 @@ import shutil
 import h5py
 import pytest
 
-from pivot_r import corruption, data
+from pivot_r.experiments import corruption
+from pivot_r.dataset import hdf5 as data
 
 
 @pytest.fixture(scope="module")
@@ -30,7 +31,7 @@ def test_reduced_campaign_detects_everything(inputs, tmp_path, monkeypatch, caps
         assert c["trials"] == sum(c[o] for o in corruption.OUTCOMES) > 0, name
     for name in ("truncate", "delete", "nan_action", "replaced_under_reader"):
         assert report["attacks"][name]["detected"] == report["attacks"][name]["trials"], name
-    assert report["command"].startswith("python -m pivot_r.corruption --out")
+    assert report["command"].startswith("python -m pivot_r.experiments.corruption --out")
     assert "silently_wrong" in capsys.readouterr().out  # the table was printed
 
 

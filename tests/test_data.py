@@ -22,8 +22,14 @@ import numpy as np
 import pytest
 import torch
 
-from pivot_r import data, dataset, waypoints
-from pivot_r import primitives as prims
+from pivot_r.core.demo import Demo
+from pivot_r.dataset import hdf5 as data
+from pivot_r.dataset import format as dataset_format
+from pivot_r.dataset.writer import DatasetWriter
+from pivot_r.dataset.frame_source import HDF5Frames
+from pivot_r.training.samples import WaypointDataset
+from pivot_r.dataset import waypoints
+from pivot_r.core import primitives as prims
 
 PLAN = [prims.Primitive("close to", "cola can"), prims.Primitive("grasp", "cola can"),
         prims.Primitive("move up", "cola can")]
@@ -33,7 +39,7 @@ META = {"instruction": "pick up the cola can", "level": 1, "skill": "pick", "tar
 T = 20  # actions per synthetic demo
 
 
-def synthetic_demo(seed: int = 0, length: int = T, size: int = 16, nq: int = 9) -> data.Demo:
+def synthetic_demo(seed: int = 0, length: int = T, size: int = 16, nq: int = 9) -> Demo:
     rng = np.random.default_rng(seed)
     rgb = rng.integers(0, 256, (length + 1, size, size, 3), dtype=np.uint8)
     pos = np.cumsum(rng.normal(0, 0.01, (length + 1, 3)), axis=0)
@@ -43,11 +49,11 @@ def synthetic_demo(seed: int = 0, length: int = T, size: int = 16, nq: int = 9) 
     primitive = (np.arange(length) * len(PLAN) // length).astype(np.int16)  # 0.. | 1.. | 2..
     qpos = rng.normal(size=(length + 1, nq))
     light = rng.uniform(0, 1, (length + 1, 4)).astype(np.float32)
-    return data.Demo(rgb, state, actions, primitive, PLAN, qpos, light, True, {})
+    return Demo(rgb, state, actions, primitive, PLAN, qpos, light, True, {})
 
 
 def write_synthetic(path: Path, demos: int = 2, env: dict = ENV, seed: int = 0) -> Path:
-    with data.DatasetWriter(path, env) as w:
+    with DatasetWriter(path, env) as w:
         for k in range(demos):
             w.add(synthetic_demo(seed + k), META, "train" if k % 2 == 0 else "valid")
     return path
@@ -63,7 +69,7 @@ def tampered(src: Path, dst: Path, edit, resign: bool = True) -> Path:
     with h5py.File(dst, "a") as f:
         edit(f)
         if resign:
-            data.resign(f)
+            dataset_format.resign(f)
     return dst
 
 
@@ -109,7 +115,7 @@ def test_layout_and_attributes(small_dataset):
 
 @pytest.mark.parametrize("policy", waypoints.POLICIES)
 def test_torch_dataset_items(small_dataset, policy):
-    ds = dataset.WaypointDataset(small_dataset, waypoints=policy, history=3, demo_split="train")
+    ds = WaypointDataset(small_dataset, waypoints=policy, history=3, demo_split="train")
     item = ds[0]
     assert tuple(item["rgb"].shape) == (3, 64, 64, 3) and tuple(item["state"].shape) == (3, 7)
     assert tuple(item["action"].shape) == (7,) and tuple(item["waypoint_rgb"].shape) == (64, 64, 3)
@@ -134,7 +140,7 @@ def test_torch_dataset_items(small_dataset, policy):
 
 
 def test_same_seed_gives_byte_identical_demos(tmp_path):
-    from pivot_r.collect import collect
+    from pivot_r.dataset.collect import collect
 
     kw = dict(levels=[2], skills=["place"], episodes=2, seed=5, image_size=48, valid_fraction=0.0, progress=False)
     a = collect(out=tmp_path / "a.hdf5", workers=1, **kw)
@@ -154,7 +160,7 @@ def test_truncated_file_names_the_file(small_dataset, tmp_path):
     raw = small_dataset.read_bytes()
     broken.write_bytes(raw[: len(raw) // 2])
     with pytest.raises(data.DatasetError, match="truncated.hdf5"):
-        dataset.WaypointDataset(broken)
+        WaypointDataset(broken)
 
 
 def test_corrupt_demo_names_file_and_demo(small_dataset, tmp_path):
@@ -163,7 +169,7 @@ def test_corrupt_demo_names_file_and_demo(small_dataset, tmp_path):
     with h5py.File(broken, "a") as f:
         del f["data/demo_1/actions"]
     with pytest.raises(data.DatasetError, match=r"corrupt.hdf5: demo_1: missing actions"):
-        dataset.WaypointDataset(broken, demo_split=None)
+        WaypointDataset(broken, demo_split=None)
     with h5py.File(broken, "a") as f:  # a chunk whose bytes are garbage fails on read, loudly
         g = f["data/demo_0/obs/rgb"]
         offset = g.id.get_chunk_info(0).byte_offset
@@ -176,7 +182,7 @@ def test_corrupt_demo_names_file_and_demo(small_dataset, tmp_path):
 
 def test_missing_file_is_a_clear_error(tmp_path, small_dataset):
     with pytest.raises(data.DatasetError, match="no such dataset file"):
-        dataset.WaypointDataset(tmp_path / "nope.hdf5")
+        WaypointDataset(tmp_path / "nope.hdf5")
     with pytest.raises(data.DatasetError, match="no demo named 'demo_99'"):
         data.load_demo(small_dataset, "demo_99")
 
@@ -194,7 +200,7 @@ def test_bad_waypoints_and_attributes_are_caught(small_dataset, tmp_path):
 
 
 def test_dataset_reopens_its_file_after_a_fork(small_dataset):
-    ds = dataset.WaypointDataset(small_dataset)
+    ds = WaypointDataset(small_dataset)
     ds[0]  # opens the file in this process
     parent_file = ds.frames._file
     ds.frames._pid = -1  # what a forked DataLoader worker would see
@@ -203,7 +209,7 @@ def test_dataset_reopens_its_file_after_a_fork(small_dataset):
 
 
 def test_dataloader_workers_read_the_same_items(synthetic):
-    ds = dataset.WaypointDataset(synthetic, demo_split=None)
+    ds = WaypointDataset(synthetic, demo_split=None)
     ds[0]  # the parent has the file open when the workers fork
     loader = torch.utils.data.DataLoader(ds, batch_size=8, num_workers=2)
     rgb = torch.cat([batch["rgb"] for batch in loader])
@@ -247,7 +253,7 @@ def test_collect_cli_prints_summary(tmp_path):
 
 # ------------------------------------------------------------------------------------ without the simulator
 def test_reading_data_does_not_import_mujoco():
-    res = subprocess.run([sys.executable, "-c", "import pivot_r.data, sys; assert 'mujoco' not in sys.modules"],
+    res = subprocess.run([sys.executable, "-c", "import pivot_r.dataset.hdf5, sys; assert 'mujoco' not in sys.modules"],
                          capture_output=True, text=True, timeout=120)
     assert res.returncode == 0, res.stderr
 
@@ -266,7 +272,7 @@ def test_synthetic_round_trip(synthetic):
         assert data.demo_names(f, demo_split="valid") == ["demo_1"]
         with pytest.raises(data.DatasetError, match="no demo split 'test'"):
             data.demo_names(f, demo_split="test")
-    assert len(dataset.WaypointDataset(synthetic, demo_split="valid")) == T
+    assert len(WaypointDataset(synthetic, demo_split="valid")) == T
 
 
 def test_content_digest_names_the_data_not_the_collection(synthetic, tmp_path):
@@ -305,12 +311,12 @@ def test_swappable_frame_source(synthetic):
         def read(self, demo, indices):
             return np.stack([np.full((2, 2, 3), k, np.uint8) for k in indices])
 
-    ds = dataset.WaypointDataset(synthetic, demo_split=None, history=4, frames=Numbered())
+    ds = WaypointDataset(synthetic, demo_split=None, history=4, frames=Numbered())
     item = ds[5]
     assert item["history_index"].tolist() == [2, 3, 4, 5]
     assert item["rgb"][:, 0, 0, 0].tolist() == [2, 3, 4, 5]
     assert int(item["waypoint_rgb"][0, 0, 0]) == item["waypoint_index"] > 5
-    frames = dataset.HDF5Frames(synthetic)
+    frames = HDF5Frames(synthetic)
     assert np.array_equal(frames.read("demo_1", [3, 0, 3]), synthetic_demo(1).rgb[[3, 0, 3]])
     frames.close()
 
@@ -319,7 +325,7 @@ def test_frame_source_keeps_few_demos_open(tmp_path):
     # every open h5py dataset keeps a chunk cache: one handle per demo once held a whole 4,600-demo dataset's
     # decoded frames in memory (24 GB) while its feature cache was built
     path = write_synthetic(tmp_path / "five.hdf5", demos=5)
-    frames = dataset.HDF5Frames(path)
+    frames = HDF5Frames(path)
     frames.open_handles = 2
     for k in (0, 1, 2, 1, 3, 4, 1):
         assert np.array_equal(frames.read(f"demo_{k}", [2, 0]), synthetic_demo(k).rgb[[2, 0]])
@@ -338,7 +344,7 @@ def test_frame_source_keeps_few_demos_open(tmp_path):
 ])
 def test_writer_refuses_a_bad_env_config(tmp_path, env, match):
     with pytest.raises(ValueError, match=match):
-        data.DatasetWriter(tmp_path / "x.hdf5", env)
+        DatasetWriter(tmp_path / "x.hdf5", env)
     assert list(tmp_path.iterdir()) == []
 
 
@@ -353,7 +359,7 @@ def test_writer_refuses_a_bad_env_config(tmp_path, env, match):
 def test_writer_refuses_a_malformed_demo(tmp_path, field, value, match):
     demo = synthetic_demo()
     setattr(demo, field, value(demo))
-    with data.DatasetWriter(tmp_path / "x.hdf5", ENV) as w:
+    with DatasetWriter(tmp_path / "x.hdf5", ENV) as w:
         with pytest.raises(ValueError, match=match):
             w.add(demo, META)
         with pytest.raises(ValueError, match="demo_split"):
@@ -413,7 +419,7 @@ def test_rule_value_ranges(synthetic, tmp_path, key, index, value, match):
     with pytest.raises(data.DatasetError, match=rf"value.hdf5: demo_0: {match}"):
         data.load_demo(broken, "demo_0")
     with pytest.raises(data.DatasetError, match=match):  # caught when indexing, before any item is served
-        dataset.WaypointDataset(broken, demo_split=None)
+        WaypointDataset(broken, demo_split=None)
 
 
 def test_rule_every_array_has_a_checksum(synthetic, tmp_path):
@@ -449,7 +455,7 @@ def test_rule_attribute_digests(synthetic, tmp_path):
         f.attrs["env_config"] = json.dumps({**ENV, "variation": "unseen"})
     broken = tampered(synthetic, tmp_path / "fileattrs.hdf5", file_edit, resign=False)
     with pytest.raises(data.DatasetError, match=r"fileattrs.hdf5: file attributes or masks fail their checksum"):
-        dataset.WaypointDataset(broken)
+        WaypointDataset(broken)
 
 
 def test_rule_frame_checksums_when_items_are_read(synthetic, tmp_path):
@@ -457,7 +463,7 @@ def test_rule_frame_checksums_when_items_are_read(synthetic, tmp_path):
     broken = tampered(synthetic, tmp_path / "frame.hdf5", setitem("data/demo_0/obs/rgb", 2, 0), resign=False)
     with pytest.raises(data.DatasetError, match=r"frame.hdf5: demo_0: obs/rgb frames \[2\] fail their checksum"):
         data.load_demo(broken, "demo_0")
-    ds = dataset.WaypointDataset(broken, demo_split=None, history=3)
+    ds = WaypointDataset(broken, demo_split=None, history=3)
     ds[0]  # frames 0 and the waypoint: fine
     with pytest.raises(data.DatasetError, match=r"demo_0: obs/rgb frames \[2\] fail their checksum"):
         ds[3]
@@ -488,7 +494,7 @@ def test_rule_reads_come_back_as_asked():
 def test_rule_file_attributes_and_masks(synthetic, tmp_path, edit, match):
     broken = tampered(synthetic, tmp_path / "file.hdf5", edit)
     with pytest.raises(data.DatasetError, match=rf"file.hdf5: .*{match}"):
-        dataset.WaypointDataset(broken)
+        WaypointDataset(broken)
 
 
 @pytest.mark.parametrize("key, value, match", [
@@ -511,7 +517,7 @@ def test_rule_demo_attributes(synthetic, tmp_path, key, value, match):
 def test_a_replaced_file_is_refused(tmp_path):
     path = write_synthetic(tmp_path / "live.hdf5")
     other = write_synthetic(tmp_path / "other.hdf5", seed=10)  # another collection: a new content id
-    ds = dataset.WaypointDataset(path, demo_split=None)
+    ds = WaypointDataset(path, demo_split=None)
     os.replace(other, path)
     with pytest.raises(data.DatasetError, match="live.hdf5: was replaced since this dataset indexed it"):
         ds[0]
@@ -519,7 +525,7 @@ def test_a_replaced_file_is_refused(tmp_path):
 
 def test_a_replaced_file_is_refused_by_a_forked_worker(tmp_path):
     path = write_synthetic(tmp_path / "live.hdf5")
-    ds = dataset.WaypointDataset(path, demo_split=None)
+    ds = WaypointDataset(path, demo_split=None)
     ds[0]  # open in this process: it keeps reading the file it opened
     os.replace(write_synthetic(tmp_path / "other.hdf5", seed=10), path)
     ds[1]

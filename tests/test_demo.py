@@ -1,7 +1,8 @@
 """`make demo` at smoke size: collect, train two models, evaluate them in closed loop, print the table, replays."""
 import json
 
-from pivot_r import config, demo
+from pivot_r import demo
+from pivot_r.core import config
 
 
 def test_demo_runs_the_whole_job_at_smoke_size(tmp_path, monkeypatch, capsys):

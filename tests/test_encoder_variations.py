@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from pivot_r.encoders import frames as fb
-from pivot_r.encoders import variations
+from pivot_r.experiments import encoder_variations as variations
 
 
 def test_a_bank_of_one_variation_keeps_the_identity_of_every_bank_before_it():

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from pivot_r.data import DatasetError
+from pivot_r.dataset.hdf5 import DatasetError
 from pivot_r.encoders import frames as fb
 from pivot_r.encoders import make_image_encoder, make_text_encoder
 
@@ -191,7 +191,8 @@ def test_frame_bank_is_the_same_with_two_rendering_processes(tmp_path, tiny_bank
 
 # ---------------------------------------------------------------------------------------------- the cache
 def test_cache_round_trip_into_waypoint_dataset(small_dataset, simclip_random, tmp_path):
-    from pivot_r.dataset import HDF5Frames, WaypointDataset
+    from pivot_r.dataset.frame_source import HDF5Frames
+    from pivot_r.training.samples import WaypointDataset
     from pivot_r.encoders.cache import CachedFrames, build_cache, content_id_of, open_cache
 
     enc = simclip_random
@@ -220,7 +221,7 @@ def test_cache_round_trip_into_waypoint_dataset(small_dataset, simclip_random, t
 def test_cache_refuses_stale_and_resumes(small_dataset, simclip_random, tmp_path):
     from pivot_r.encoders.cache import CachedFrames, build_cache, content_id_of
 
-    from pivot_r.data import demo_names, load_demo, open_dataset
+    from pivot_r.dataset.hdf5 import demo_names, load_demo, open_dataset
 
     enc = simclip_random
     cid = content_id_of(small_dataset)
@@ -324,7 +325,7 @@ def test_a_killed_pretraining_saves_and_exits_non_zero(tmp_path, sig):
 
 # ---------------------------------------------------------------------------------------------------- probe
 def test_ridge_probe_beats_the_mean_on_a_learnable_target():
-    from pivot_r.encoders.probe import KernelRidge
+    from pivot_r.experiments.encoder_probe import KernelRidge
 
     rng = np.random.default_rng(0)
     x = rng.normal(size=(300, 60))
@@ -345,7 +346,7 @@ def test_ridge_probe_beats_the_mean_on_a_learnable_target():
 def test_probe_command_writes_the_issue_format(tmp_path):
     import json
 
-    from pivot_r.encoders import probe
+    from pivot_r.experiments import encoder_probe as probe
 
     out = tmp_path / "probe.json"
     assert probe.main(["--encoders", "simclip:random", "--train-frames", "40", "--test-frames", "20",

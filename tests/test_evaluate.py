@@ -1,4 +1,4 @@
-"""Closed-loop evaluation (`pivot_r.evaluate`), run with real policies in the real simulator.
+"""Closed-loop evaluation (`pivot_r.evaluation.evaluate`), run with real policies in the real simulator.
 
 The policies are the scripted expert in closed loop (privileged, an upper bound: it must score what it
 scored when collecting) and the all-zero action (a lower bound), so the harness must tell them apart.
@@ -16,12 +16,14 @@ from pathlib import Path
 
 import pytest
 
-from pivot_r import workpool
-from pivot_r.collect import OutputLock, episode_seed
-from pivot_r.evaluate import (LOG_NAME, OUTCOME_KEYS, RESULTS_NAME, TIMING_FIELDS, EvalConfig, EvaluationError,
-                              evaluate, generalization_table, main, main_table, make_episode_jobs, open_log,
-                              read_log, restrict_levels, training_data)
-from pivot_r.expert_policy import ExpertPolicy, ZeroPolicy
+from pivot_r.core import workpool
+from pivot_r.dataset.collect import OutputLock, episode_seed
+from pivot_r.evaluate import main
+from pivot_r.evaluation.episodes import EvalConfig, make_episode_jobs, training_data
+from pivot_r.evaluation.evaluate import evaluate
+from pivot_r.evaluation.log import EvaluationError, LOG_NAME, OUTCOME_KEYS, TIMING_FIELDS, open_log, read_log
+from pivot_r.evaluation.tables import RESULTS_NAME, generalization_table, main_table, restrict_levels
+from pivot_r.expert.policy import ExpertPolicy, ZeroPolicy
 from pivot_r.sim.skills import SKILLS
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -60,7 +62,7 @@ def test_results_shape(expert_run, zero_run):
     assert {k: v["episodes"] for k, v in s["per_skill"].items()} == {k: 2 for k in SKILLS}  # spread evenly
     assert s["episodes"] == 16 and s["episodes_per_level"] == 8 and s["phrasing"] == "test"
     assert s["parser"]["name"] == "oracle" and s["parser"]["privileged"] and "upper bound" in s["parser"]["note"]
-    assert s["policy"] == {"name": "expert", "id": "pivot_r.expert_policy.ExpertPolicy", "privileged": True}
+    assert s["policy"] == {"name": "expert", "id": "pivot_r.expert.policy.ExpertPolicy", "privileged": True}
     assert zero_run[1]["policy"]["privileged"] is False
     for part in ("policy", "sim", "parser"):
         t = s["ms_per_step"][part]
@@ -243,7 +245,7 @@ def test_seeds_of_the_training_dataset_are_refused(small_dataset, tmp_path, caps
     # small_dataset was collected with --seed 3 over levels 1-2, pick and push_front, one episode each
     data = training_data(small_dataset)
     assert episode_seed(3, 1, "pick", 0) in data.seeds
-    from pivot_r.data import content_sha256
+    from pivot_r.dataset.hdf5 import content_sha256
     assert data.content_sha256 == content_sha256(small_dataset)  # what evaluation records of the training data
     with pytest.raises(ValueError, match="seeds that the training dataset .* holds"):
         evaluate(ExpertPolicy, tmp_path / "clash", levels=(1,), skills=("pick",), episodes=1, seed=3,
@@ -296,7 +298,7 @@ def test_training_seeds_replay_the_demos_scenes_and_no_table_takes_them(small_da
 
 def test_a_log_of_another_run_is_refused(expert_run):
     out = expert_run[0]
-    with pytest.raises(EvaluationError, match=r"different evaluation \(policy: log 'pivot_r.expert_policy"):
+    with pytest.raises(EvaluationError, match=r"different evaluation \(policy: log 'pivot_r.expert.policy"):
         evaluate(ZeroPolicy, out, **SMALL)
     with pytest.raises(EvaluationError, match="seed: log 10000, this run 7"):
         evaluate(ExpertPolicy, out, seed=7, **SMALL)
@@ -358,7 +360,7 @@ def test_training_phrasings_are_a_diagnostic_that_no_table_takes(expert_run, tmp
 def test_a_looser_push_tolerance_is_a_diagnostic_that_no_table_takes(expert_run, tmp_path):
     """--push-ready-cm: the env (so the oracle) calls close to (push) done sooner; the run says so, its log is
     not another run's, and no table takes it."""
-    from pivot_r.expert import Expert
+    from pivot_r.expert.demonstrator import Expert
     from pivot_r.sim.env import MiniWaveEnv
 
     def approach_steps(env):

@@ -4,7 +4,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pivot_r.sim import objects, observability as ob
+from pivot_r.experiments import observability as ob
+from pivot_r.sim import objects
 
 
 @pytest.fixture(scope="module")
@@ -93,7 +94,7 @@ def test_the_target_stays_in_view_during_the_demos(env112):
 
 def test_a_stored_frame_replays_with_its_light(env112):
     """qpos + the stored key light + the table re-render the recorded policy image exactly."""
-    from pivot_r.expert import record_demo
+    from pivot_r.expert.demonstrator import record_demo
 
     demo = record_demo(env112, seed=2, options={"skill": "pick", "level": 2, "variation": "changing_light"})
     assert np.ptp(demo.light[:, 0]) > 0.05, "the light changed during the demo"

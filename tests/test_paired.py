@@ -1,7 +1,7 @@
 """The paired comparison of two runs on the same episodes (exact McNemar)."""
 import pytest
 
-from pivot_r.paired import has_outcomes, mcnemar_p, paired
+from pivot_r.core.paired import has_outcomes, mcnemar_p, paired
 
 
 def run(successes, variation="seen", seed=10_000):

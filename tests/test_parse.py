@@ -3,7 +3,7 @@ import json
 
 import pytest
 
-from pivot_r import parse
+from pivot_r.experiments import parsing as parse
 from pivot_r.vlm import NoMatchingObject, Observation, Parse, PrimitiveParser, make_parser
 
 

@@ -4,7 +4,7 @@ import json
 import pytest
 
 from pivot_r import pipeline
-from pivot_r.evaluate import restrict_levels
+from pivot_r.evaluation.tables import restrict_levels
 
 
 def test_dry_run_lists_every_resumable_stage(capsys):
@@ -62,7 +62,7 @@ def _summary(variation, levels, success):
 
 def test_tables_are_written_from_finished_runs_only(tmp_path, monkeypatch, capsys):
     import json
-    from pivot_r.evaluate import RESULTS_NAME
+    from pivot_r.evaluation.tables import RESULTS_NAME
 
     monkeypatch.setattr(pipeline, "RESULTS_DIR", tmp_path)
     cfg = pipeline.RunConfig(models=("pivot_r", "rt1"))
@@ -119,7 +119,7 @@ def test_a_variant_evaluating_seen_only_runs_no_generalisation_and_says_where_it
 
 def test_a_variant_table_sits_beside_the_main_run_with_per_skill_counts(tmp_path, monkeypatch):
     import json
-    from pivot_r.evaluate import RESULTS_NAME
+    from pivot_r.evaluation.tables import RESULTS_NAME
 
     monkeypatch.setattr(pipeline, "RESULTS_DIR", tmp_path)
     main, variant = pipeline.RunConfig(models=("pivot_r",)), pipeline.RunConfig(models=("pivot_r",), name="v")
@@ -185,7 +185,7 @@ def test_the_probe_stage_measures_the_encoder_under_the_variations_until_the_res
     monkeypatch.setattr(pipeline, "RESULTS_DIR", tmp_path)
 
     def measures() -> bool:
-        return any("pivot_r.encoders.variations" in c for c in pipeline.commands(pipeline.RunConfig())["probe"])
+        return any("pivot_r.experiments.encoder_variations" in c for c in pipeline.commands(pipeline.RunConfig())["probe"])
 
     assert measures()  # no result yet
     result = tmp_path / "encoder_variations.json"

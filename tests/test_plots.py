@@ -9,7 +9,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
-from pivot_r import primitives as prims, waypoints as wp  # noqa: E402
+from pivot_r.core import primitives as prims
+from pivot_r.dataset import waypoints as wp  # noqa: E402
 from pivot_r.viz import plots  # noqa: E402
 
 
@@ -54,7 +55,7 @@ def _overlaps(fig, texts) -> list[tuple[str, str]]:
 
 def test_projection_matches_the_renderer(env112):
     """Projected object centres land on the objects' pixels in a segmentation render."""
-    from pivot_r.sim.observability import Segmenter, object_geoms
+    from pivot_r.sim.segmentation import Segmenter, object_geoms
 
     seg = Segmenter(env112)
     try:
@@ -141,3 +142,52 @@ def test_primitive_timelines_label_every_row():
     fig, ax = plots.primitive_timelines([("expert", primitive, plan), ("info", primitive, plan)])
     assert [t.get_text() for t in ax.get_yticklabels()] == ["expert", "info"]
     assert [t.get_text() for t in ax.get_legend().get_texts()] == ["close to", "grasp", "move up"]
+
+
+def test_waypoint_frames_are_framed_by_kind_and_can_zoom_on_the_hand(env112):
+    """Each thumbnail's border says PAC, RSC, both or neither; with an env the thumbnails are crops around the
+    projected grip site, and only the policies asked for get a row."""
+    plan, primitive, state = _demo()
+    state = state.copy()
+    state[:, :3] = env112.state()[:3]  # the grip site where the env's hand is, so it projects into the image
+    rgb = np.zeros((len(state), 112, 112, 3), np.uint8)
+    pac, rsc = set(wp.pac_frames(primitive).tolist()), set(wp.rsc_frames(state).tolist())
+    fig = plots.waypoint_frames_figure(rgb, primitive, state, plan, policies=("pac", "rsc", "pac+rsc"), max_cols=6,
+                                       zoom_env=env112, zoom=0.5, title="event waypoints")
+    shown = [ax for ax in fig.axes if ax.images]
+    assert len(fig.axes) == 3 * 6 and shown
+    assert all(ax.images[0].get_array().shape[:2] == (56, 56) for ax in shown)     # half the image's height
+    colours = {"PAC": "tab:blue", "RSC": "tab:red", "PAC + RSC": "tab:purple"}
+    for ax in shown:
+        k = int(ax.get_title().split(":")[0])
+        kind = {(True, True): "PAC + RSC", (True, False): "PAC", (False, True): "RSC"}[(k in pac, k in rsc)]
+        edge = matplotlib.colors.to_hex(ax.spines["top"].get_edgecolor())
+        assert edge == matplotlib.colors.to_hex(colours[kind]), (k, kind)
+    assert fig._suptitle.get_text() == "event waypoints"
+    assert [t.get_text().split(":")[0] for t in fig.legends[0].get_texts()] == ["PAC", "RSC", "both"]
+    whole = plots.waypoint_frames_figure(rgb, primitive, state, plan, policies=("next",))
+    assert {ax.images[0].get_array().shape[:2] for ax in whole.axes if ax.images} == {(112, 112)}
+
+
+def test_crop_stays_inside_the_image():
+    image = np.arange(100 * 100 * 3, dtype=np.uint8).reshape(100, 100, 3)
+    np.testing.assert_array_equal(plots._crop_around(image, (50, 50), 0.2), image[40:60, 40:60])
+    np.testing.assert_array_equal(plots._crop_around(image, (-30, 99), 0.2), image[80:100, 0:20])
+
+
+def test_segment_boxes_one_box_per_primitive_in_seconds():
+    lengths = {"close to": [20, 30, 25], "grasp": [2, 3]}
+    fig = plots.segment_boxes(lengths, dt=0.1, title="how long")
+    ax = fig.axes[0]
+    assert ax.get_title() == "how long" and ax.get_ylabel() == "seconds per segment"
+    assert [t.get_text() for t in ax.get_xticklabels()] == ["close to\n(n=3)", "grasp\n(n=2)"]
+    medians = [line.get_ydata()[0] for line in ax.lines if line.get_gid() == "median"]
+    np.testing.assert_allclose(sorted(medians), [0.25, 2.5])
+
+
+def test_brightness_curve_axes_read_like_the_legend():
+    fig, ax = plt.subplots()
+    plots.brightness_curve(ax, np.arange(5) * 0.1, [10, 20, 30, 20, 10], marks=(0, 2), key_light=[0.2, 0.4, 0.6, 0.4, 0.2])
+    twin = [a for a in fig.axes if a is not ax][0]
+    legend = [t.get_text() for t in ax.get_legend().get_texts()]
+    assert legend == [ax.get_ylabel(), twin.get_ylabel()]

@@ -3,7 +3,8 @@ from __future__ import annotations
 
 import pytest
 
-from pivot_r import primitives as prims
+from pivot_r.core import primitives as prims
+from pivot_r.sim import skills
 from pivot_r.sim.skills import SKILLS
 
 
@@ -14,13 +15,13 @@ def test_ten_primitives_with_descriptions():
 
 @pytest.mark.parametrize("skill", SKILLS)
 def test_every_skill_has_a_plan_of_known_primitives(skill):
-    plan = prims.plan(skill, "cola can", second="apple", direction="left")
+    plan = skills.plan(skill, "cola can", second="apple", direction="left")
     assert plan[0].name in ("close to", "move down")
     assert len({p.target for p in plan}) >= 1 and all(p.text.startswith(p.name) for p in plan)
 
 
 def test_pick_plan_matches_the_paper():
-    assert [p.text for p in prims.plan("pick", "milk carton")] == [
+    assert [p.text for p in skills.plan("pick", "milk carton")] == [
         "close to the milk carton", "grasp the milk carton", "move up the milk carton"]
 
 
@@ -43,6 +44,6 @@ def test_parse_rejects_non_primitives_and_bad_plans():
     with pytest.raises(ValueError, match="unknown primitive"):
         prims.Primitive("teleport", "apple")
     with pytest.raises(ValueError, match="direction"):
-        prims.plan("push_aside", "apple")
+        skills.plan("push_aside", "apple")
     with pytest.raises(ValueError, match="unknown skill"):
-        prims.plan("juggle", "apple")
+        skills.plan("juggle", "apple")

@@ -1,4 +1,4 @@
-"""The privileged-target ablation input (`pivot_r.privileged`): offline from stored qpos, online from the live env."""
+"""The privileged-target ablation input (`pivot_r.inputs.privileged`): offline from stored qpos, online from the live env."""
 from __future__ import annotations
 
 import json
@@ -6,9 +6,9 @@ import json
 import numpy as np
 import pytest
 
-from pivot_r import privileged
-from pivot_r.data import _open, read_demo
-from pivot_r.dataset import WaypointDataset
+from pivot_r.inputs import privileged
+from pivot_r.dataset.hdf5 import _open, read_demo
+from pivot_r.training.samples import WaypointDataset
 
 ENCODER = "simclip:random"
 
@@ -37,7 +37,7 @@ def test_offline_offsets_match_the_live_simulator_at_the_demo_start(pick_cache, 
 
 @pytest.fixture(scope="module")
 def privileged_ckpt(pick_cache, tmp_path_factory):
-    from pivot_r import train as tr
+    from pivot_r.training import train as tr
 
     out = tmp_path_factory.mktemp("privileged") / "run"
     assert tr.main(["--model", "pivot_r", "--preset", "smoke", "--dataset", str(pick_cache["dataset"]),
@@ -49,7 +49,7 @@ def privileged_ckpt(pick_cache, tmp_path_factory):
 def test_the_model_needs_the_offset_and_reads_it(privileged_ckpt):
     import torch
 
-    from pivot_r.policy import PolicyRunner
+    from pivot_r.evaluation.policy import PolicyRunner
 
     runner = PolicyRunner.from_checkpoint(privileged_ckpt)
     assert runner.privileged and runner.model.cfg.privileged_target
@@ -68,12 +68,14 @@ def test_the_model_needs_the_offset_and_reads_it(privileged_ckpt):
 
 def test_a_privileged_checkpoint_runs_closed_loop_and_the_results_say_so(privileged_ckpt, tmp_path):
     from pivot_r import evaluate as ev
+    from pivot_r.evaluation.log import LOG_NAME
+    from pivot_r.evaluation.tables import load_summary
 
     assert ev.main(["--ckpt", str(privileged_ckpt), "--levels", "1", "--skills", "pick", "--episodes", "1",
                     "--workers", "1", "--out", str(tmp_path / "eval")]) == 0
-    s = ev.load_summary(tmp_path / "eval")
+    s = load_summary(tmp_path / "eval")
     assert s["episodes"] == 1 and s["policy"]["privileged"] is True
-    record = json.loads((tmp_path / "eval" / ev.LOG_NAME).read_text().splitlines()[-1])
+    record = json.loads((tmp_path / "eval" / LOG_NAME).read_text().splitlines()[-1])
     assert record["policy_privileged"] is True and record["steps"] > 0
 
 
@@ -81,7 +83,7 @@ def test_the_perceived_target_reads_the_named_objects_keypoint(pick_cache):
     """The perceived offset's parts: the object a primitive names, its keypoint channels, the fitted maps."""
     import torch
 
-    from pivot_r import localiser
+    from pivot_r.inputs import perceived as localiser
     from pivot_r.encoders import make_image_encoder
     from pivot_r.encoders.cache import open_cache
 
@@ -107,8 +109,9 @@ def test_the_perceived_target_reads_the_named_objects_keypoint(pick_cache):
 
 
 def test_a_perceived_target_model_trains_and_is_not_privileged(pick_cache, tmp_path):
-    from pivot_r import localiser, train as tr
-    from pivot_r.policy import PolicyRunner
+    from pivot_r.inputs import perceived as localiser
+    from pivot_r.training import train as tr
+    from pivot_r.evaluation.policy import PolicyRunner
 
     out = tmp_path / "run"
     assert tr.main(["--model", "pivot_r", "--preset", "smoke", "--dataset", str(pick_cache["dataset"]),
@@ -128,7 +131,7 @@ def test_perceived_objects_place_every_object_in_view_and_zero_the_rest():
     """Every catalogue object's offset from the gripper through the same maps, kept only where it is in view."""
     import torch
 
-    from pivot_r import localiser
+    from pivot_r.inputs import perceived as localiser
 
     K, n = len(localiser.KEYPOINTS), len(localiser.OBJECTS)
     tokens = torch.zeros(1, 2, 49, 10 + 3 * K)
@@ -151,8 +154,9 @@ def test_a_baseline_with_perceived_objects_trains_and_reads_them(pick_cache, tmp
     """GR-1 without the primitive's choice of target: its state reads every object, and no target index."""
     import torch
 
-    from pivot_r import localiser, train as tr
-    from pivot_r.policy import PolicyRunner
+    from pivot_r.inputs import perceived as localiser
+    from pivot_r.training import train as tr
+    from pivot_r.evaluation.policy import PolicyRunner
 
     out = tmp_path / "run"
     assert tr.main(["--model", "gr1", "--preset", "smoke", "--dataset", str(pick_cache["dataset"]),

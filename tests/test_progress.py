@@ -3,7 +3,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from pivot_r.expert import Expert
+from pivot_r.expert.demonstrator import Expert
+from pivot_r.experiments import progress_agreement
 from pivot_r.sim import progress
 from pivot_r.sim.skills import SKILLS
 
@@ -11,7 +12,7 @@ from pivot_r.sim.skills import SKILLS
 def test_progress_agrees_with_the_expert(fast_env):
     """On successful expert demos the env's current primitive matches the expert's own label on >= 95 % of
     steps pooled, and on >= 90 % for every skill."""
-    rows = progress.agreement(fast_env, SKILLS, levels=(2,), episodes=1, seed=21)
+    rows = progress_agreement.agreement(fast_env, SKILLS, levels=(2,), episodes=1, seed=21)
     assert all(r["demos"] == 1 for r in rows.values()), rows
     assert all(r["agreement"] >= 0.9 for r in rows.values()), rows
     pooled = sum(r["agreement"] * r["steps"] for r in rows.values()) / sum(r["steps"] for r in rows.values())
@@ -49,7 +50,7 @@ def test_dropping_the_object_mid_lift_steps_progress_back(fast_env):
 def test_progress_reaches_the_last_primitive_when_the_skill_succeeds(fast_env):
     """On the success frame, progress says 'release' for place and move_near (not back to 'close to')."""
     for skill in ("place", "move_near"):
-        labels, reported, info = progress.expert_rollout(fast_env, 21, {"skill": skill, "level": 2})
+        labels, reported, info = progress_agreement.expert_rollout(fast_env, 21, {"skill": skill, "level": 2})
         assert info["success"], skill
         assert info["primitive_index"] == len(info["plan"]) - 1, (skill, info["primitive"])
 

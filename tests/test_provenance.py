@@ -1,5 +1,5 @@
 """Results say what made them: the CPU (benchmarks differ several-fold between CPU types) and the libraries."""
-from pivot_r.provenance import cpu_description, made_with
+from pivot_r.core.provenance import cpu_description, made_with
 
 CPUINFO = """processor\t: 0
 model name\t: AMD EPYC 7B13

@@ -1,11 +1,11 @@
-"""Input sensitivity (`pivot_r.sensitivity`) of smoke policies trained on real demos and their feature cache."""
+"""Input sensitivity (`pivot_r.experiments.sensitivity`) of smoke policies trained on real demos and their feature cache."""
 from __future__ import annotations
 
 import json
 
 import pytest
 
-from pivot_r import sensitivity as sens
+from pivot_r.experiments import sensitivity as sens
 
 ENCODER = "simclip:random"
 
@@ -13,7 +13,7 @@ ENCODER = "simclip:random"
 @pytest.fixture(scope="module")
 def checkpoints(pick_cache, tmp_path_factory):
     """PIVOT-R trained a few smoke steps with three frames of history and with one."""
-    from pivot_r import train as tr
+    from pivot_r.training import train as tr
 
     root = tmp_path_factory.mktemp("sensitivity")
     out = {}
@@ -51,7 +51,7 @@ def test_the_waypoint_conditions_replace_only_what_the_action_module_reads(check
 
 @pytest.fixture(scope="module")
 def gr1(pick_cache, tmp_path_factory):
-    from pivot_r import train as tr
+    from pivot_r.training import train as tr
 
     out = tmp_path_factory.mktemp("sensitivity-gr1")
     assert tr.main(["--model", "gr1", "--preset", "smoke", "--dataset", str(pick_cache["dataset"]), "--cache",
@@ -77,7 +77,7 @@ def test_command_line_prints_and_writes_the_table(checkpoints, pick_cache, tmp_p
     printed = capsys.readouterr().out
     assert "state_static" in printed and "mean |action error|" in printed
     written = json.loads(out.read_text())
-    assert written["command"].startswith("python -m pivot_r.sensitivity")
+    assert written["command"].startswith("python -m pivot_r.experiments.sensitivity")
     assert set(written["conditions"]) == set(sens.CONDITIONS + sens.WAYPOINT_CONDITIONS)
     assert "distance to M_t" in printed
     with pytest.raises(SystemExit) as exit_:

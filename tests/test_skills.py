@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pivot_r.expert import ExpertConfig, record_demo
+from pivot_r.expert.demonstrator import ExpertConfig, record_demo
 from pivot_r.sim.skills import SKILLS
 
 
@@ -69,7 +69,7 @@ def test_noise_injection_is_seeded_and_recovered_from(fast_env):
 
 def _executed(env, cfg: ExpertConfig, seed: int = 4, skill: str = "pick"):
     """(clean labels, executed actions, primitive names) of one expert episode."""
-    from pivot_r.expert import Expert
+    from pivot_r.expert.demonstrator import Expert
 
     env.reset(seed=seed, options={"skill": skill, "level": 1})
     expert = Expert(env, cfg)

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 import torch
 
-from pivot_r import train as tr
+from pivot_r.training import train as tr
 from pivot_r.models import MODELS, make_model
 from pivot_r.models.config import PRESETS
 
@@ -90,7 +90,7 @@ def test_training_lowers_both_losses_and_writes_metrics_and_a_weights_only_check
 
 
 def test_a_checkpoint_drives_the_policy_runner_in_miniwave(data):
-    from pivot_r.policy import PolicyRunner
+    from pivot_r.evaluation.policy import PolicyRunner
     from pivot_r.sim.env import MiniWaveEnv
 
     out = data["root"] / "runner"
@@ -134,7 +134,7 @@ def test_every_baseline_trains_and_acts(data, model):
 def test_waypoint_position_trains_validates_and_acts(data):
     """The `waypoint_position` ablation end to end: its loss is validated on held-out demos, its checkpoint
     records the option, and the runner acts with it."""
-    from pivot_r.policy import PolicyRunner
+    from pivot_r.evaluation.policy import PolicyRunner
 
     out = data["root"] / "waypoint_position"
     assert tr.main(args_for(data, out, "--set", "waypoint_position=true", steps=3)) == 0
@@ -150,7 +150,7 @@ def test_waypoint_position_trains_validates_and_acts(data):
 def test_primitive_lag_shows_an_earlier_frames_primitive_and_is_seeded(data):
     """`primitive_lag`: P_t is the primitive of a frame 0..lag steps back, never a later one; the action stays
     frame t's; the draw follows torch's seed (so a resumed run draws the same)."""
-    from pivot_r.dataset import WaypointDataset
+    from pivot_r.training.samples import WaypointDataset
 
     ds = WaypointDataset(data["dataset"], history=3, demo_split="train")
     name = next(iter(ds.meta))
@@ -254,11 +254,12 @@ def test_a_trained_checkpoint_is_evaluated_closed_loop_end_to_end(data):
     """The smoke preset trained, then `python -m pivot_r.evaluate --ckpt` through worker processes: the real
     checkpoint path, with seeds its dataset lacks and the held-out phrasings."""
     from pivot_r import evaluate as ev
+    from pivot_r.evaluation.tables import load_summary
 
     out = data["root"] / "e2e"
     tr.main(args_for(data, out, steps=3))
     assert ev.main(["--ckpt", str(out / "last.pt"), "--levels", "1", "--skills", "pick", "--episodes", "2",
                     "--workers", "2", "--out", str(out / "eval")]) == 0
-    s = ev.load_summary(out / "eval")
+    s = load_summary(out / "eval")
     assert s["episodes"] == 2 and s["parser"]["name"] == "oracle" and s["parser"]["privileged"]
     assert 0 <= s["success"]["level_1"] <= 100 and s["ms_per_step"]["policy"]["mean"] > 0

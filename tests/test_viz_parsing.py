@@ -10,7 +10,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
-from pivot_r.primitives import Primitive  # noqa: E402
+from pivot_r.core.primitives import Primitive  # noqa: E402
 from pivot_r.viz import parsing as vp  # noqa: E402
 
 
@@ -32,7 +32,7 @@ def _marks(ax):
 
 
 def test_a_mark_lands_on_the_object_it_names(env, scene):
-    from pivot_r.sim.observability import Segmenter, object_geoms
+    from pivot_r.sim.segmentation import Segmenter, object_geoms
 
     obs, info = scene
     seg = Segmenter(env)
@@ -47,8 +47,23 @@ def test_a_mark_lands_on_the_object_it_names(env, scene):
         u, v = np.round(drawn["grounded"]).astype(int)
         window = ids[max(v - 1, 0):v + 2, max(u - 1, 0):u + 2]   # the mark's pixel and its neighbours
         assert np.isin(window, object_geoms(env, o["name"])).any(), o["name"]
-        np.testing.assert_allclose(_marks(ax)[0], drawn["grounded"])
+        arrow = next(t for t in ax.texts if hasattr(t, "xy"))      # the arrow points at the object ...
+        np.testing.assert_allclose(arrow.xy, drawn["grounded"])
+        mark = _marks(ax)[0]                                       # ... from the mark, off the object
+        assert mark[0] == pytest.approx(drawn["grounded"][0]) and abs(mark[1] - drawn["grounded"][1]) > 5
         plt.close(fig)
+
+
+def test_marks_on_one_object_sit_side_by_side_and_clear_of_it(env, scene):
+    obs, info = scene
+    fig, ax = plt.subplots()
+    ax.imshow(obs["rgb"])
+    drawn = vp.mark_targets(ax, env, {"oracle": info["target"], "grounded": info["target"]}, "policy", info["objects"])
+    (u0, v0), (u1, v1) = _marks(ax)
+    np.testing.assert_allclose(drawn["oracle"], drawn["grounded"])
+    assert v0 == v1 and u0 < u1                                    # one row, in the order given
+    assert (u0 + u1) / 2 == pytest.approx(drawn["oracle"][0])      # centred over the object
+    assert len([t for t in ax.texts if hasattr(t, "xy")]) == 1     # one arrow for the object
 
 
 def test_door_targets_and_unknown_names(env, scene):
@@ -112,7 +127,7 @@ def test_progress_figure_rows_and_lines():
 @pytest.fixture(scope="module")
 def oracle_entry():
     """A real measurement: the oracle on level 1, two instructions and one expert rollout."""
-    from pivot_r.parse import ParseEvalConfig, measure
+    from pivot_r.experiments.parsing import ParseEvalConfig, measure
 
     return measure("oracle", ParseEvalConfig(levels=(1,), episodes=2, rollouts=1))
 
@@ -141,6 +156,12 @@ def test_accuracy_bars_heights_and_goals():
     heights = [p.get_height() for p in target.patches]
     assert heights == [80.0, 40.0, 80.0, 40.0]               # grounded's two levels, then smollm's
     assert len(target.collections) == 1 and len(skill.collections) == 0     # the one goal line
+    assert [t.get_text() for t in target.get_xticklabels()] == ["level 1", "level 2\ngoal ≥ 95"]
+    assert "goal" in [t.get_text() for t in fig.legends[0].get_texts()]      # the legend names the goal line
+    assert not skill.get_legend() and not target.get_legend()                # above the panels, off the bars
+    zero = vp.accuracy_bars([vp.accuracy_table({"smollm": {"levels": {"1": {"skill_acc": 0.0, "target_acc": 10.0,
+                                                                          "primitive_acc": 0.0}}}})])
+    assert [t.get_text() for t in zero.axes[0].texts] == ["0"]               # a measured zero reads as one
 
 
 def test_reading_table_never_raises():

@@ -35,7 +35,7 @@ def one_thread():
 @pytest.fixture(scope="module")
 def runs(pick_cache, tmp_path_factory):
     """metrics of PIVOT-R (both losses) and RT-1 (action loss only), trained a few smoke steps."""
-    from pivot_r import train as tr
+    from pivot_r.training import train as tr
 
     root = tmp_path_factory.mktemp("viz_train")
     data, cache = pick_cache["dataset"], pick_cache["cache"]
@@ -51,8 +51,8 @@ def runs(pick_cache, tmp_path_factory):
 @pytest.fixture(scope="module")
 def evaluations(tmp_path_factory):
     """Closed-loop runs of the expert (privileged) and of zeros on levels 1-2, two episodes each (pick, place)."""
-    from pivot_r.evaluate import evaluate
-    from pivot_r.expert_policy import ExpertPolicy, ZeroPolicy
+    from pivot_r.evaluation.evaluate import evaluate
+    from pivot_r.expert.policy import ExpertPolicy, ZeroPolicy
 
     root = tmp_path_factory.mktemp("viz_eval")
     small = dict(levels=(1, 2), episodes=2, image_size=64, workers=1, progress=False)
@@ -66,19 +66,36 @@ def test_loss_curves_draw_the_logged_losses(runs):
     rt1 = vt.read_metrics(runs["rt1"] / "metrics.csv")
     assert pivot["loss_scene"].notna().any() and rt1["loss_scene"].isna().all()
     fig = vt.loss_curves({"pivot_r": runs["pivot_r"], "rt1": rt1})
-    act, scene = fig.axes
-    lines = {line.get_label(): line for line in act.lines}
-    assert set(lines) == {"PIVOT-R (train)", "PIVOT-R (valid)", "RT-1 (train)", "RT-1 (valid)"}
+    pivot_act, rt1_act, scene = fig.axes          # one L_act panel per model, then L_scene
+    assert pivot_act.get_shared_y_axes().joined(pivot_act, rt1_act)   # one scale: heights compare across panels
+    lines = {line.get_label(): line for line in pivot_act.lines}
+    assert set(lines) == {"PIVOT-R (train)", "PIVOT-R (valid)", "chance: ln 256 = 5.55"}
+    assert {line.get_label() for line in rt1_act.lines} == {"RT-1 (train)", "RT-1 (valid)", "chance: ln 256 = 5.55"}
     train = pivot[pivot["loss"].notna()]
     np.testing.assert_allclose(lines["PIVOT-R (train)"].get_ydata(), train["loss_act"])
     np.testing.assert_allclose(lines["PIVOT-R (train)"].get_xdata(), train["step"])
     val = pivot[pivot["val_loss"].notna()]
     assert len(val) == 2  # at step 3 and at the end (eval_every=3)
     np.testing.assert_allclose(lines["PIVOT-R (valid)"].get_ydata(), val["val_loss_act"])
-    # RT-1 has no scene prediction: the L_scene panel shows PIVOT-R only
+    assert f"train {train['loss_act'].iloc[-1]:.2f}" in pivot_act.get_title()
+    # RT-1 has no scene prediction: the L_scene panel shows PIVOT-R only, on a log scale
     assert {line.get_label() for line in scene.lines} == {"PIVOT-R (train)", "PIVOT-R (valid)"}
+    assert scene.get_yscale() == "log"
     smoothed = vt.loss_curves({"pivot_r": pivot}, smooth=3).axes[0].lines[0].get_ydata()
     np.testing.assert_allclose(smoothed[2], train["loss_act"].iloc[:3].mean())
+
+
+def test_loss_summary_holds_the_numbers_behind_the_curves(runs):
+    pivot = vt.read_metrics(runs["pivot_r"])
+    table = vt.loss_summary({"pivot_r": runs["pivot_r"], "rt1": runs["rt1"]})
+    assert list(table.index) == ["PIVOT-R", "RT-1"]
+    row = table.loc["PIVOT-R"]
+    assert row["L_act first"] == pivot["loss_act"].dropna().iloc[0]
+    assert row["L_act last"] == pivot["loss_act"].dropna().iloc[-1]
+    assert row["L_scene valid last"] == pivot["val_loss_scene"].dropna().iloc[-1]
+    assert row["steps"] == 6 and np.isnan(table.loc["RT-1", "L_scene first"])
+    with pytest.raises(ValueError, match="at least one run"):
+        vt.loss_summary({})
 
 
 def test_read_metrics_and_loss_curves_refuse_missing_runs(tmp_path):
@@ -104,11 +121,18 @@ def test_pretrain_curves_from_a_real_pretraining_log(tmp_path):
     np.testing.assert_allclose(gripper.lines[0].get_xdata(), log["train_seconds"] / 60)
     with pytest.raises(ValueError, match="no rows"):
         vt.pretrain_curves(log.iloc[:0])
+    summary = vt.pretrain_summary(log_path(tmp_path / "tiny.pt"))
+    grip = summary.loc["gripper position (cm)"]
+    assert (grip["first"], grip["last"]) == (log["grip_cm"].iloc[0], log["grip_cm"].iloc[-1])
+    assert grip["change"] == grip["last"] - grip["first"] and grip["better"] == "down"
+    assert summary.loc["caption <-> frame retrieval (%)", "last"] == 100 * log["retrieval_top1"].iloc[-1]
+    with pytest.raises(ValueError, match="no rows"):
+        vt.pretrain_summary(log.iloc[:0])
 
 
 # --------------------------------------------------------------------------------------------- probes
 def test_probe_table_and_bars():
-    result = {"command": "python -m pivot_r.encoders.probe", "default": "simclip",
+    result = {"command": "python -m pivot_r.experiments.encoder_probe", "default": "simclip",
               "encoders": {"simclip": {"target_cm": 3.5, "gripper_cm": 5.3, "frames": 600},
                            "simclip:random": {"target_cm": 12.3, "gripper_cm": 9.0, "frames": 600}}}
     table = vt.probe_table(result, "committed")
@@ -151,7 +175,7 @@ def test_preset_sizes_explain_the_paper_preset():
 
 # ------------------------------------------------------------------------------------------- tables
 def test_main_frame_beside_the_paper_and_bars(evaluations):
-    from pivot_r.evaluate import main_table
+    from pivot_r.evaluation.tables import main_table
 
     table = main_table({name: out for name, (out, _) in evaluations.items()}, "smoke", "test")
     ours = vt.main_frame(table)
@@ -178,7 +202,7 @@ def test_main_frame_beside_the_paper_and_bars(evaluations):
 
 
 def test_generalization_frame_and_restricted_levels(evaluations):
-    from pivot_r.evaluate import generalization_table, restrict_levels
+    from pivot_r.evaluation.tables import generalization_table, restrict_levels
 
     expert = evaluations["expert"][1]
     level2 = restrict_levels(expert, [2])
@@ -234,7 +258,7 @@ def test_committed_results_alone_give_the_same_failure_tables(evaluations, tmp_p
     """Episode logs are not committed: results.json keeps each episode's outcome, and the tables read it."""
     import shutil
 
-    from pivot_r.evaluate import RESULTS_NAME
+    from pivot_r.evaluation.tables import RESULTS_NAME
 
     source, _ = evaluations["zeros"]
     committed = tmp_path / "committed"
@@ -252,8 +276,8 @@ def test_committed_results_alone_give_the_same_failure_tables(evaluations, tmp_p
 def test_approach_failures_tell_a_stall_a_freeze_and_a_wrong_turn(tmp_path):
     """The still arm fails every approach far from its target and ends still; a record that came within 1 cm
     counts as near, one whose hand is turned 90 degrees off the push's yaw as turned for another push."""
-    from pivot_r.evaluate import evaluate
-    from pivot_r.expert_policy import ZeroPolicy
+    from pivot_r.evaluation.evaluate import evaluate
+    from pivot_r.expert.policy import ZeroPolicy
 
     out = tmp_path / "zeros"
     evaluate(ZeroPolicy, out, levels=(1,), skills=("pick", "push_front", "open_door"), episodes=3, image_size=64,
@@ -274,10 +298,14 @@ def test_approach_failures_tell_a_stall_a_freeze_and_a_wrong_turn(tmp_path):
         "failed at close to": 2, "came within 2.5 cm": 1, "ended still": 1, "turned for another push": 1,
         "closest cm": (1.0 + front["closest_cm"]) / 2}
     assert vt.approach_failures([{**front, "success": True}]).empty
+    # place starts with *move down* of the object in the hand: no approach, so no row, though it failed at step 0
+    place = {**front, "skill": "place", "direction": None, "closest_cm": 0.3}
+    assert vt.approach_failures([place]).empty
+    assert list(vt.approach_failures([place, near]).index) == ["push_front"]
 
 
 def test_frame_strip_renders_the_recorded_states(env):
-    from pivot_r.expert import Expert
+    from pivot_r.expert.demonstrator import Expert
 
     env.reset(seed=2, options={"level": 1, "skill": "pick"})
     first = env.picture("overview", width=160, height=120)
@@ -302,7 +330,7 @@ def test_frame_strip_renders_the_recorded_states(env):
 
 
 def test_replay_frames_reruns_the_logged_episode(evaluations):
-    from pivot_r.expert_policy import ExpertPolicy
+    from pivot_r.expert.policy import ExpertPolicy
 
     out, summary = evaluations["expert"]
     record = vt.read_episodes(out)[0]
@@ -313,31 +341,70 @@ def test_replay_frames_reruns_the_logged_episode(evaluations):
 
 
 def test_shown_path_is_relative_inside_the_repository(tmp_path):
-    from pivot_r import config
+    from pivot_r.core import config
 
     assert str(vt.shown_path(config.ROOT / "data" / "results" / "x.json")) == "data/results/x.json"
     assert vt.shown_path(tmp_path / "x.json") == tmp_path / "x.json"  # PIVOT_R_DATA outside the repository
 
 
-def test_ablation_frame_reads_the_committed_ablations_beside_the_main_run():
+def _committed_ablations():
     import json
 
-    from pivot_r import config
+    from pivot_r.core import config
 
     paths = sorted(config.RESULTS_DIR.glob("ablation_*.json"))
-    tables = {p.stem.removeprefix("ablation_"): json.loads(p.read_text()) for p in paths}
+    main = json.loads((config.RESULTS_DIR / "main_table.json").read_text())
+    return {p.stem.removeprefix("ablation_"): json.loads(p.read_text()) for p in paths}, main, config.RESULTS_DIR / "eval"
+
+
+def test_ablation_frame_as_recorded_reads_each_files_own_reference():
+    tables, _, _ = _committed_ablations()
     assert {"label_sigma", "more_demos"} <= set(tables)
     frame = vt.ablation_frame(tables)
-    assert frame.index.names == ["ablation", "model"] and len(frame) == sum(len(t["models"]) for t in tables.values())
-    row = frame.loc[("more_demos", "PIVOT-R")]
+    assert frame.index.names == ["compared with", "ablation", "model"]
+    assert len(frame) == sum(len(t["models"]) for t in tables.values())
+    row = frame.loc[("as recorded", "more_demos", "PIVOT-R")]
     more = tables["more_demos"]
-    assert row["Mean"] == more["models"]["pivot_r"]["mean"] and row["main run mean"] == more["main_run"]["pivot_r"]["mean"]
-    assert row["change"] == row["Mean"] - row["main run mean"]
+    assert row["Mean"] == more["models"]["pivot_r"]["mean"]
+    assert row["compared-with mean"] == more["main_run"]["pivot_r"]["mean"]
+    assert row["change"] == row["Mean"] - row["compared-with mean"]
     # the soft-target ablation names its reference "one_hot"
-    assert frame.loc[("label_sigma", "BC-Z"), "main run mean"] == tables["label_sigma"]["one_hot"]["bcz"]["mean"]
-    assert np.isnan(row["p (paired)"])  # its runs predate the outcomes in results.json
+    assert frame.loc[("as recorded", "label_sigma", "BC-Z"), "compared-with mean"] == tables["label_sigma"]["one_hot"]["bcz"]["mean"]
+    assert pd.isna(row["p (paired)"]) and pd.isna(row["variant only"])  # its runs predate the outcomes
     with pytest.raises(ValueError, match="no ablation"):
         vt.ablation_frame({})
+
+
+def test_ablation_frame_compares_each_ablation_with_the_run_it_was_measured_against():
+    tables, main, eval_dir = _committed_ablations()
+    frame = vt.ablation_frame(tables, vt.ABLATION_REFERENCES, main, eval_dir)
+    names = set(frame.index.get_level_values("ablation"))
+    # the main run's own row, the repeats and the screen's control have none
+    assert not names & {"perceived-lag10", "perceived-s0", "perceived-s1", "perceived-rebuilt", "perceived-r4",
+                        "s700-control"}
+    for (ref, name, model), row in frame.iterrows():
+        assert vt.ABLATION_REFERENCES[name] == ref
+        key = vt.model_key(model)
+        reference = main["models"] if ref == "main run" else tables[ref]["models"]
+        assert row["compared-with mean"] == reference[key]["mean"], (name, model)
+    # the screen against its own control, not the full-budget run, with the paired test from the outcomes
+    screen = frame.loc[("s700-control", "s700-paper", "GR-1")]
+    assert screen["compared-with mean"] == tables["s700-control"]["models"]["gr1"]["mean"]
+    a = vt.committed_evaluation("s700-paper", "gr1", eval_dir=eval_dir)
+    b = vt.committed_evaluation("s700-control", "gr1", eval_dir=eval_dir)
+    from pivot_r.core.paired import paired
+
+    pair = paired(a, b, "variant", "main_run")
+    assert (screen["variant only"], screen["reference only"], screen["p (paired)"]) == (
+        pair["variant_only"], pair["main_run_only"], pair["p_value"])
+    # the file's own paired test where its reference is the main run; none shown where no outcomes were kept
+    nxt = frame.loc[("main run", "next-frame", "PIVOT-R")]
+    assert nxt["p (paired)"] == tables["next-frame"]["paired_with_main_run"]["pivot_r"]["p_value"]
+    noscene = frame.loc[("perceived", "perceived-noscene", "PIVOT-R")]
+    assert noscene["compared-with mean"] == tables["perceived"]["models"]["pivot_r"]["mean"]
+    assert pd.isna(noscene["p (paired)"]) and pd.isna(noscene["variant only"])
+    # groups in the order the references name them: the main run's first
+    assert frame.index[0][0] == "main run"
 
 
 def test_paired_columns_read_the_tables_episode_by_episode_comparison():
@@ -347,10 +414,63 @@ def test_paired_columns_read_the_tables_episode_by_episode_comparison():
     assert list(frame.index) == ["GR-1"] and frame.loc["GR-1"].to_dict() == {
         "episodes": 200, "PIVOT-R only": 25, "baseline only": 28, "p (paired)": 0.784}
     assert vt.paired_frame({"models": table["models"]}).empty
+    per_variation = vt.paired_frame({"paired_with_pivot_r": {"gr1": {"seen": pair, "unseen_table": {
+        "episodes": 150, "pivot_r_only": 12, "gr1_only": 25, "p_value": 0.047}}}})  # generalization.json's
+    assert per_variation.index.names == ["baseline", "variation"]
+    assert per_variation.loc[("GR-1", "Unseen table"), "p (paired)"] == 0.047
     ablation = {"models": {"pivot_r": {"mean": 60.0}}, "main_run": {"pivot_r": {"mean": 67.5}},
                 "paired_with_main_run": {"pivot_r": {"episodes": 200, "variant_only": 9, "main_run_only": 24,
                                                      "p_value": 0.0135}}}
-    assert vt.ablation_frame({"next": ablation}).loc[("next", "PIVOT-R"), "p (paired)"] == 0.0135
+    row = vt.ablation_frame({"next": ablation}).loc[("as recorded", "next", "PIVOT-R")]
+    assert (row["variant only"], row["reference only"], row["p (paired)"]) == (9, 24, 0.0135)
+
+
+def _results(tmp_path, run, model, parser, successes, mean, **extra):
+    import json
+
+    folder = tmp_path / ("cpu" if run is None else f"cpu-{run}") / f"{model}-{parser}" / "seen"
+    folder.mkdir(parents=True)
+    keys = [f"1/pick/{i}" for i in range(len(successes))]
+    (folder / "results.json").write_text(json.dumps({
+        "success": {"mean": mean}, "outcomes": {"key": keys, "success": successes} if successes else None,
+        "steps": 100, "parser_failures": 3, "ms_per_step": {"parser": {"p50": 0.2}}, **extra}))
+
+
+def test_parser_comparison_pairs_the_same_checkpoint_under_two_parsers(tmp_path):
+    _results(tmp_path, "a", "pivot_r", "oracle", [True, True, False, False], 50.0)
+    _results(tmp_path, "a", "pivot_r", "grounded", [True, False, True, True], 75.0)
+    _results(tmp_path, "b", "pivot_r", "oracle", [], 40.0)        # no outcomes kept: no paired test
+    _results(tmp_path, "b", "pivot_r", "grounded", [], 35.0)
+    _results(tmp_path, "c", "pivot_r", "oracle", [True], 100.0)   # never run with the parser: no row
+    assert vt.committed_evaluation("c", "pivot_r", "grounded", eval_dir=tmp_path) is None
+    frame = vt.parser_comparison(["a", "b", "c"], eval_dir=tmp_path)
+    assert list(frame.index) == ["a", "b"]
+    a = frame.loc["a"]
+    assert (a["oracle mean"], a["grounded mean"], a["change"]) == (50.0, 75.0, 25.0)
+    assert (a["grounded only"], a["oracle only"]) == (2, 1) and a["p (paired)"] == 1.0
+    assert a["steps without a usable answer"] == 3 and a["grounded ms p50"] == 0.2
+    assert pd.isna(frame.loc["b", "grounded only"]) and pd.isna(frame.loc["b", "p (paired)"])
+
+
+def test_sensitivity_frame_reads_each_condition():
+    pivot = {"conditions": {"real": {"all": 0.02}, "waypoint_true": {"all": 0.03}, "waypoint_current": {"all": 0.05}}}
+    gr1 = {"conditions": {"real": {"all": 0.03, "xyz": 0.1}}}
+    frame = vt.sensitivity_frame({"PIVOT-R": pivot, "GR-1": gr1})
+    assert frame.loc["PIVOT-R"].tolist() == [0.02, 0.03, 0.05]
+    assert frame.loc["GR-1", "real"] == 0.03 and np.isnan(frame.loc["GR-1", "waypoint_true"])
+    assert vt.sensitivity_frame({"GR-1": gr1}, ("real",), "xyz").loc["GR-1", "real"] == 0.1
+    with pytest.raises(ValueError, match="no sensitivity"):
+        vt.sensitivity_frame({})
+
+
+def test_strip_steps_follow_the_motion():
+    still_then_move = [np.zeros(3)] * 50 + [np.array([t / 10, 0, 0]) for t in range(1, 11)]
+    assert vt.strip_steps(still_then_move, 3) == [0, 30, 59]                 # evenly in time
+    motion = vt.strip_steps(still_then_move, 6, "motion")
+    assert motion[0] == 0 and motion[-1] == 59 and all(s >= 50 for s in motion[1:])   # where it moved
+    assert vt.strip_steps([np.zeros(3)] * 10, 3, "motion") == [0, 4, 9]     # nothing moved: evenly in time
+    with pytest.raises(ValueError, match="spacing"):
+        vt.strip_steps(still_then_move, 3, "frames")
 
 
 def test_repeat_frame_gives_each_models_spread_over_training_runs():

@@ -10,12 +10,14 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from pivot_r.config import smoke_or
-from pivot_r.expert import Expert
+from pivot_r.core.config import smoke_or
+from pivot_r.expert.demonstrator import Expert
 from pivot_r.sim import objects as catalogue
 from pivot_r.vlm import NoMatchingObject, Observation, make_parser
-from pivot_r.vlm.grounded import NEW_TASK, GroundedParser, ground, read
-from pivot_r.vlm.grounding import describe, resolve
+from pivot_r.vlm.expressions import describe
+from pivot_r.vlm.grounded import GroundedParser, ground
+from pivot_r.vlm.grounding import resolve
+from pivot_r.vlm.reading import NEW_TASK, read
 
 FIXTURE = Path(__file__).parent / "fixtures" / "unseen_instructions.json"
 

@@ -8,7 +8,7 @@ import importlib.util
 import numpy as np
 import pytest
 
-from pivot_r.primitives import NAMES, Primitive
+from pivot_r.core.primitives import NAMES, Primitive
 from pivot_r.vlm import NoMatchingObject, Observation, Parse, make_parser
 from pivot_r.vlm import llm
 from pivot_r.vlm.reply import NewTask

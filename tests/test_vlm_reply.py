@@ -8,9 +8,10 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from pivot_r.primitives import DIRECTIONS, NAMES, Primitive
+from pivot_r.core.primitives import DIRECTIONS, NAMES, Primitive
 from pivot_r.vlm import prompts
 from pivot_r.vlm import reply as rp
+from pivot_r.vlm.reply_json import json_complete
 
 OBJECTS = [
     {"name": "cola can", "category": "drink", "color": "red", "shape": "cylinder", "size": "medium",
@@ -207,9 +208,9 @@ def test_prompt_examples_are_valid_json_that_the_reader_reads():
 
 
 def test_json_complete():
-    assert rp.json_complete('{"do_action": {"action": "lift", "target": "the } apple"}}')
-    assert not rp.json_complete('{"do_action": {"action": "lift", "target": "the } apple"}')
-    assert not rp.json_complete("no json")
+    assert json_complete('{"do_action": {"action": "lift", "target": "the } apple"}}')
+    assert not json_complete('{"do_action": {"action": "lift", "target": "the } apple"}')
+    assert not json_complete("no json")
 
 
 # --------------------------------------------------------------------------------------------- fuzzing
@@ -243,7 +244,7 @@ def _all_readers(text):
     task = rp.read_new_task(text, OBJECTS)
     for p in task.actions + ((task.do_action,) if task.do_action else ()):
         _check(p)
-    rp.json_complete(text)
+    json_complete(text)
 
 
 @settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])

@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pivot_r import waypoints as wp
+from pivot_r.dataset import waypoints as wp
 
 
 def trajectory():

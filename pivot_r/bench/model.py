@@ -25,9 +25,9 @@ from pathlib import Path
 
 import torch
 
-from .. import config
-from ..provenance import cpu_description
-from ..encoders.frames import OBJECTS
+from pivot_r.core import config
+from pivot_r.core.provenance import cpu_description
+from pivot_r.encoders.frames import OBJECTS
 
 ENCODERS = {"cpu": ("simclip", "simclip:random"), "paper": ("openclip:ViT-B-32:random",)}
 TEXT_LENGTH = 16 + 14   # primitive positions + a typical instruction in MiniLM tokens
@@ -60,7 +60,7 @@ def synthetic_batch(cfg, batch: int, seed: int = 0) -> dict:
 
 
 def image_encoder(preset: str):
-    from ..encoders import make_image_encoder
+    from pivot_r.encoders import make_image_encoder
 
     for spec in ENCODERS[preset]:
         try:
@@ -71,9 +71,9 @@ def image_encoder(preset: str):
 
 
 def bench_preset(preset: str, seconds: float, train_batch: int | None, precision: str) -> dict:
-    from ..models import MODELS, make_model
-    from ..models.config import get_preset
-    from ..train import autocast
+    from pivot_r.models import MODELS, make_model
+    from pivot_r.models.config import get_preset
+    from pivot_r.training.precision import autocast
 
     cfg = get_preset(preset)
     enc = image_encoder(preset)
@@ -159,7 +159,7 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
-    from ..train import resolve_precision
+    from pivot_r.training.precision import resolve_precision
 
     precision = resolve_precision(args.precision, torch.device("cpu"))
     results = {}

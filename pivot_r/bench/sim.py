@@ -13,12 +13,12 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import config
-from ..provenance import cpu_description
+from pivot_r.core import config
+from pivot_r.core.provenance import cpu_description
 
 
 def steps_per_second(render: bool, steps: int, image_size: int = 224, seed: int = 0) -> float:
-    from ..sim.env import MiniWaveEnv
+    from pivot_r.sim.env import MiniWaveEnv
 
     env = MiniWaveEnv(image_size=image_size, render_obs=render)
     rng = np.random.default_rng(seed)
@@ -37,7 +37,7 @@ def steps_per_second(render: bool, steps: int, image_size: int = 224, seed: int 
 
 def demos_per_minute(workers: int, episodes: int, image_size: int = 224) -> dict:
     """End to end, as a user sees it: worker start-up, simulation, rendering and HDF5 writing."""
-    from ..collect import collect
+    from pivot_r.dataset.collect import collect
 
     skills = ["pick", "place", "push_front", "close_door"]
     per_task = max(1, episodes // len(skills))

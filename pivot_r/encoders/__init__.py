@@ -14,8 +14,8 @@ cache, `pretrain.py` for SimCLIP's pretraining and `probe.py` for the position p
 """
 from __future__ import annotations
 
-from .base import NUM_TOKENS, ImageEncoder
-from .text import TextEncoder
+from pivot_r.encoders.base import NUM_TOKENS, ImageEncoder
+from pivot_r.encoders.text import TextEncoder
 
 IMAGE_KINDS = ("simclip", "simclip:<checkpoint.pt | random[:seed]>", "openclip:ViT-B-32:<weights file | tag | random>")
 TEXT_KINDS = ("minilm", "openclip-text:ViT-B-32:<weights file | tag>")
@@ -26,14 +26,14 @@ def make_image_encoder(spec: str, device="cpu") -> ImageEncoder:
         raise ValueError(f"an image encoder spec is a string, one of: {', '.join(IMAGE_KINDS)} (got {spec!r})")
     kind, _, rest = spec.partition(":")
     if kind == "simclip":
-        from .simclip import make_simclip_encoder
+        from pivot_r.encoders.simclip import make_simclip_encoder
 
         return make_simclip_encoder(spec, rest or None, device)
     if kind == "openclip":
         arch, _, where = rest.partition(":")
         if not arch or not where:
             raise ValueError(f"open_clip image encoders are named openclip:<arch>:<weights | tag | random>, not {spec!r}")
-        from .openclip import make_openclip_encoder
+        from pivot_r.encoders.openclip import make_openclip_encoder
 
         return make_openclip_encoder(spec, arch, where, device)
     raise ValueError(f"unknown image encoder {spec!r}; choose one of: {', '.join(IMAGE_KINDS)}")
@@ -41,7 +41,7 @@ def make_image_encoder(spec: str, device="cpu") -> ImageEncoder:
 
 def make_text_encoder(spec: str = "minilm", device="cpu") -> TextEncoder:
     if spec == "minilm":
-        from .text import MiniLMTextEncoder
+        from pivot_r.encoders.text import MiniLMTextEncoder
 
         return MiniLMTextEncoder(spec, device=device)
     kind, _, rest = spec.partition(":") if isinstance(spec, str) else ("", "", "")
@@ -49,7 +49,7 @@ def make_text_encoder(spec: str = "minilm", device="cpu") -> TextEncoder:
         arch, _, where = rest.partition(":")
         if not arch or not where:
             raise ValueError(f"CLIP text encoders are named openclip-text:<arch>:<weights | tag>, not {spec!r}")
-        from .text import OpenCLIPTextEncoder
+        from pivot_r.encoders.text import OpenCLIPTextEncoder
 
         return OpenCLIPTextEncoder(spec, arch, where, device)
     raise ValueError(f"unknown text encoder {spec!r}; choose one of: {', '.join(TEXT_KINDS)}")

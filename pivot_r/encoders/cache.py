@@ -1,7 +1,7 @@
 """The feature cache: a dataset's frames through a frozen image encoder, once, stored as fp16 tokens.
 
 Training then reads tokens instead of pixels: `CachedFrames` is a frame source for
-`pivot_r.dataset.WaypointDataset(path, frames=CachedFrames(...))`, whose items' "rgb" become
+`pivot_r.training.samples.WaypointDataset(path, frames=CachedFrames(...))`, whose items' "rgb" become
 (h, num_tokens, dim) float16 tokens and "waypoint_rgb" (num_tokens, dim).
 
 Layout (one HDF5 file, default data/cache/<dataset stem>.<encoder name>.h5):
@@ -27,10 +27,10 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from ..config import DATA_DIR
-from ..data import DatasetError, file_info, open_dataset
-from ..dataset import HDF5Frames
-from .base import ImageEncoder
+from pivot_r.core.config import DATA_DIR
+from pivot_r.dataset.hdf5 import DatasetError, file_info, open_dataset
+from pivot_r.dataset.frame_source import HDF5Frames
+from pivot_r.encoders.base import ImageEncoder
 
 FORMAT = "pivot_r.feature_cache"
 VERSION = 1
@@ -67,7 +67,7 @@ def _locked(path: Path):
 
 
 def _demo_lengths(dataset_path: Path) -> tuple[str, list[tuple[str, int]]]:
-    from ..data import read_demo
+    from pivot_r.dataset.hdf5 import read_demo
 
     with open_dataset(dataset_path) as f:
         info = file_info(dataset_path, f)

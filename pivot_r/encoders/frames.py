@@ -3,7 +3,7 @@
 SimCLIP's pretraining and the encoder probe both read frames from a bank file under data/frames/. A bank
 is rendered once (minutes), resumably, and reused by every run; its frames come from seeded episodes:
 
-- expert episodes (`pivot_r.expert`, with a little action noise): grasps, lifts, pushes and the door, so
+- expert episodes (`pivot_r.expert.demonstrator`, with a little action noise): grasps, lifts, pushes and the door, so
   the gripper is seen holding things;
 - random-motion episodes: the arm wanders to random goals with random gripper commands, so the gripper is
   seen everywhere in the workspace, and not only where the expert takes it.
@@ -32,10 +32,10 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from ..config import DATA_DIR
-from ..sim import objects as objs
-from . import captions
-from .base import GRID, NUM_TOKENS, resize_uint8
+from pivot_r.core.config import DATA_DIR
+from pivot_r.sim import objects as objs
+from pivot_r.encoders import captions
+from pivot_r.encoders.base import GRID, NUM_TOKENS, resize_uint8
 
 FORMAT = "pivot_r.framebank"
 VERSION = 1
@@ -80,7 +80,7 @@ class BankConfig:
         if not 0 <= self.expert_share <= 1:
             raise ValueError(f"expert_share must lie in [0, 1], not {self.expert_share}")
         if self.variation:
-            from ..sim.tasks import get_variation
+            from pivot_r.sim.tasks import get_variation
 
             get_variation(self.variation)  # an unknown name is refused here, not in a rendering worker
 
@@ -108,8 +108,8 @@ class SceneLabeler:
     """Renders the policy camera of an env and labels the frame from the simulator's state."""
 
     def __init__(self, env):
-        from ..sim import gl
-        from ..sim.observability import Segmenter, object_geoms
+        from pivot_r.sim import gl
+        from pivot_r.sim.segmentation import Segmenter, object_geoms
 
         self.env = env.unwrapped
         m = self.env.model
@@ -207,7 +207,7 @@ def _random_motion(env, rng: np.random.Generator, steps: int):
 
 
 def _expert_motion(env, cfg: BankConfig, seed: int):
-    from ..expert import Expert, ExpertConfig
+    from pivot_r.expert.demonstrator import Expert, ExpertConfig
 
     expert = Expert(env, ExpertConfig(noise=cfg.expert_noise, seed=seed % 2**31))
     expert.reset()
@@ -220,7 +220,7 @@ def _expert_motion(env, cfg: BankConfig, seed: int):
 
 def episode_frames(env, labeler: SceneLabeler, cfg: BankConfig, episode: int) -> tuple[list[dict], dict]:
     """The labelled frames of one seeded episode, and what the episode was."""
-    from ..sim.skills import SKILLS
+    from pivot_r.sim.skills import SKILLS
 
     seed = episode_seed(cfg, episode)
     rng = np.random.default_rng(seed)
@@ -297,7 +297,7 @@ _WORKER: dict = {}
 def _init_worker(cfg_json: str) -> None:
     import torch
 
-    from ..sim.env import MiniWaveEnv
+    from pivot_r.sim.env import MiniWaveEnv
 
     torch.set_num_threads(1)
     d = json.loads(cfg_json)
@@ -312,7 +312,7 @@ def _render_episode(episode: int) -> tuple[list[dict], dict]:
 
 
 def _episodes_serial(cfg: BankConfig, first: int):
-    from ..sim.env import MiniWaveEnv
+    from pivot_r.sim.env import MiniWaveEnv
 
     env = MiniWaveEnv(image_size=cfg.image_size, render_obs=False)
     env.reset(seed=0)

@@ -13,7 +13,7 @@ from pathlib import Path
 import open_clip
 import torch
 
-from .base import GRID, ImageEncoder, quiet_logging, sha256_file, to_input
+from pivot_r.encoders.base import GRID, ImageEncoder, quiet_logging, sha256_file, to_input
 
 ARCHES = ("ViT-B-32",)  # 49 tokens at 224 px; other open_clip models have other grids
 

@@ -37,11 +37,12 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from ..atomic import save_torch
-from ..config import DATA_DIR, smoke_or
-from . import frames as fb
-from .base import GRID, NUM_TOKENS, to_input
-from .simclip import DEFAULT_ARCH, SimCLIP, keypoint_readout, model_config, save_checkpoint
+from pivot_r.core.io import save_torch
+from pivot_r.core.provenance import cpu_has_native_bf16
+from pivot_r.core.config import DATA_DIR, smoke_or
+from pivot_r.encoders import frames as fb
+from pivot_r.encoders.base import GRID, NUM_TOKENS, to_input
+from pivot_r.encoders.simclip import DEFAULT_ARCH, SimCLIP, keypoint_readout, model_config, save_checkpoint
 
 LOSS_WEIGHTS = {"clip": 1.0, "classes": 1.0, "category": 0.5, "colour": 0.5, "kp_patch": 1.0, "kp_loc": 2.0,
                 "gripper": 1.0}
@@ -78,7 +79,7 @@ class PretrainConfig:
             raise ValueError(f"frames ({self.frames}) must be at least twice the batch size ({self.batch_size})")
         model_config(self.arch)
         if self.bf16 is None:
-            object.__setattr__(self, "bf16", cpu_has_bf16())
+            object.__setattr__(self, "bf16", cpu_has_native_bf16())
 
     # what a resumed run must share with the run it resumes
     def identity(self) -> dict:
@@ -86,13 +87,6 @@ class PretrainConfig:
         for k in ("minutes", "steps", "eval_every_s", "save_every_s"):
             d.pop(k)
         return d
-
-
-def cpu_has_bf16() -> bool:
-    try:
-        return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
-    except (AttributeError, RuntimeError):
-        return False
 
 
 # ------------------------------------------------------------------------------------------------ targets

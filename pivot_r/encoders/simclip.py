@@ -31,10 +31,10 @@ import open_clip
 import torch
 import torch.nn as nn
 
-from ..atomic import save_torch
-from ..config import DATA_DIR
-from . import frames as fb
-from .base import GRID, NUM_TOKENS, ImageEncoder, quiet_logging, sha256_file, to_input
+from pivot_r.core.io import save_torch
+from pivot_r.core.config import DATA_DIR
+from pivot_r.encoders import frames as fb
+from pivot_r.encoders.base import GRID, NUM_TOKENS, ImageEncoder, quiet_logging, sha256_file, to_input
 
 CONFIG_DIR = Path(__file__).resolve().parent / "model_configs"
 ARCHES = tuple(sorted(p.stem for p in CONFIG_DIR.glob("*.json")))

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import torch
 
-from .base import quiet_logging, sha256_file
+from pivot_r.encoders.base import quiet_logging, sha256_file
 
 
 class TextEncoder(torch.nn.Module):
@@ -105,7 +105,7 @@ class OpenCLIPTextEncoder(TextEncoder):
     def __init__(self, name: str, arch: str, where: str, device="cpu"):
         import open_clip
 
-        from .openclip import create_clip
+        from pivot_r.encoders.openclip import create_clip
 
         model, checkpoint = create_clip(arch, where)
         super().__init__(name, checkpoint, model.transformer.width, model.context_length)

@@ -10,11 +10,11 @@ from __future__ import annotations
 
 from dataclasses import replace
 
-from .base import Policy
-from .baselines import BCZ, GR1, RT1
-from .config import PRESETS, ModelConfig, get_preset
-from .pivot_r import PIVOTR
-from .tokenizer import ActionTokenizer
+from pivot_r.models.base import Policy
+from pivot_r.models.baselines import BCZ, GR1, RT1
+from pivot_r.models.config import PRESETS, ModelConfig, get_preset
+from pivot_r.models.pivot_r import PIVOTR
+from pivot_r.models.tokenizer import ActionTokenizer
 
 MODELS: dict[str, type[Policy]] = {"pivot_r": PIVOTR, "rt1": RT1, "bcz": BCZ, "gr1": GR1}
 

@@ -18,10 +18,11 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from .. import localiser, privileged
-from .blocks import init_weights
-from .config import ModelConfig
-from .tokenizer import ActionTokenizer
+from pivot_r.inputs import perceived as localiser
+from pivot_r.inputs import privileged
+from pivot_r.models.blocks import init_weights
+from pivot_r.models.config import ModelConfig
+from pivot_r.models.tokenizer import ActionTokenizer
 
 
 def normalise_tokens(tokens: torch.Tensor) -> torch.Tensor:

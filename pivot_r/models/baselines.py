@@ -22,10 +22,10 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from .base import Policy, check_batch, frozen, pooled_text, visible
-from .blocks import FeedForward, init_weights, stack
-from .config import ModelConfig
-from .pivot_r import scene_loss
+from pivot_r.models.base import Policy, check_batch, frozen, pooled_text, visible
+from pivot_r.models.blocks import FeedForward, init_weights, stack
+from pivot_r.models.config import ModelConfig
+from pivot_r.models.pivot_r import scene_loss
 
 
 class RT1(Policy):

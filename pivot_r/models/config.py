@@ -48,12 +48,12 @@ class ModelConfig:
     #                                 49; SimCLIP's keypoint locations and in-view probabilities, N = 42), and join
     #                                 S_{t-h+1..t} in the state MLP as they are: an ablation (README)
     privileged_target: bool = False  # the vector from the gripper to the current primitive's target, read from the
-    #                                  simulator, joins each S_t: is perception the limit? (pivot_r.privileged)
+    #                                  simulator, joins each S_t: is perception the limit? (pivot_r.inputs.privileged)
     perceived_target: bool = False  # the same vector, perceived: the named object's SimCLIP keypoint mapped to the
-    #                                 table, minus the gripper's state (pivot_r.localiser; needs SimCLIP tokens)
+    #                                 table, minus the gripper's state (pivot_r.inputs.perceived; needs SimCLIP tokens)
     perceived_objects: bool = False  # every catalogue object's perceived offset from the gripper and in-view
     #                                  probability join each S_t: the perception of perceived_target without its
-    #                                  choice of target, for models that read no primitive (pivot_r.localiser).
+    #                                  choice of target, for models that read no primitive (pivot_r.inputs.perceived).
     #                                  Measured: it left GR-1 below the paper's inputs (README, the screen)
     use_primitive: bool | None = None  # primitive in the prompt? None: the model's own default (PIVOT-R yes,
     #                                    the baselines no, as in the paper where only PIVOT-R has a parser)

@@ -33,10 +33,10 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from ..privileged import SCALE_M
-from .base import Policy, check_batch, frozen, normalise_tokens, visible
-from .blocks import init_weights, stack
-from .config import ModelConfig
+from pivot_r.inputs.privileged import SCALE_M
+from pivot_r.models.base import Policy, check_batch, frozen, normalise_tokens, visible
+from pivot_r.models.blocks import init_weights, stack
+from pivot_r.models.config import ModelConfig
 
 
 class PIVOTR(Policy):

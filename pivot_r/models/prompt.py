@@ -6,7 +6,7 @@
 The two parts are encoded separately (each string once: the text encoder memoises them) and laid out at
 fixed positions, so a model knows which part a token belongs to from its position alone
 (`InputStem.text_segment`), and can drop the primitive part for the instruction-only baselines.
-Training (`pivot_r.train`) and acting (`pivot_r.policy`) both build prompts here, so they cannot drift apart.
+Training (`pivot_r.training.train`) and acting (`pivot_r.evaluation.policy`) both build prompts here, so they cannot drift apart.
 """
 from __future__ import annotations
 

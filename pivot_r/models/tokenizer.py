@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import torch
 
-from .config import BIN_KINDS
+from pivot_r.models.config import BIN_KINDS
 
 
 class ActionTokenizer:

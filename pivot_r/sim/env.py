@@ -22,9 +22,9 @@ import mujoco
 import numpy as np
 from gymnasium import spaces
 
-from . import gl, grasp, ik, objects as objs, progress, scene, tasks
-from . import skills as skill_registry
-from .skills import SKILLS
+from pivot_r.sim import gl, grasp, ik, objects as objs, progress, scene, tasks
+from pivot_r.sim import skills as skill_registry
+from pivot_r.sim.skills import SKILLS
 
 WORKSPACE_LOW = np.array([0.15, -0.38, 0.005])  # x from 0.15: the retracted home pose lies inside
 WORKSPACE_HIGH = np.array([0.80, 0.38, 0.55])

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .objects import ObjectSpec
+from pivot_r.sim.objects import ObjectSpec
 
 PALM_ABOVE_PADS = 0.085   # the palm sits this far above the fingertip pads (the `grip` site)
 PAD_CLEARANCE = 0.018     # lowest pad height that keeps the fingertips off the table

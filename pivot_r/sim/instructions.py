@@ -40,11 +40,11 @@ from typing import Sequence
 
 import numpy as np
 
-from .intents import CATEGORY_PHRASES, FUNCTION_PHRASES, INTENTS, fits, fitting_objects, phrase_intents  # noqa: F401
-from . import scene
-from .objects import ObjectSpec
-from .skills import DOOR_SKILLS, LEVELS, REGISTRY, SKILLS, check_level, check_skill
-from .skills import get as skill_record
+from pivot_r.sim.intents import CATEGORY_PHRASES, FUNCTION_PHRASES, INTENTS, fits, fitting_objects, phrase_intents  # noqa: F401
+from pivot_r.sim import scene
+from pivot_r.sim.objects import ObjectSpec
+from pivot_r.sim.skills import DOOR_SKILLS, LEVELS, REGISTRY, SKILLS, check_level, check_skill
+from pivot_r.sim.skills import get as skill_record
 
 PHRASINGS: tuple[str, ...] = ("train", "test")   # the phrasing split: which templates a task may use
 DIRECTIONS: tuple[str, ...] = ("left", "right")
@@ -184,7 +184,7 @@ _DOOR_L2 = ("the cabinet door", "the door of the cabinet", "the cupboard door")
 def _door_side() -> str | None:
     """Which side of the table the door is on, from the scene's geometry rather than from memory."""
     try:  # scene.py is pure Python (no MuJoCo import), but the wording should not break if it is renamed
-        from . import scene
+        from pivot_r.sim import scene
         centre_y = scene.CAB_HINGE_Y + scene.DOOR_WIDTH / 2
     except (ImportError, AttributeError):
         centre_y = -0.2   # the cabinet was specified at the back right

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from typing import Sequence
 
-from .objects import CATALOG, ObjectSpec
+from pivot_r.sim.objects import CATALOG, ObjectSpec
 
 # A phrase fits an object when the object serves every intent the phrase is tagged with; it is
 # used for the target only when no other object in the scene fits it. So "something to quench my thirst" (drink)

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import objects as objs
+from pivot_r.sim import objects as objs
 
 TABLE_TOP = 0.0
 FLOOR_Z = -0.75
@@ -58,7 +58,7 @@ HANDLE_TOP = 0.22
 
 
 # The policy camera stands at the robot's front left, above the table's left edge, and looks down at the
-# workspace at about 60 degrees. Chosen by measurement (`python -m pivot_r.sim.observability`): a camera
+# workspace at about 60 degrees. Chosen by measurement (`python -m pivot_r.experiments.observability`): a camera
 # looking straight down, or from behind the robot, sees the hand instead of the object it grasps; a camera
 # across the table (in front of the robot) sees the cabinet's back instead of its door. From here the fingers
 # of a top-down grasp stand beside the object, not in front of it, and the door's face is in view.

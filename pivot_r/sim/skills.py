@@ -17,9 +17,9 @@ from typing import Callable
 
 import numpy as np
 
-from ..primitives import Primitive as P
-from . import objects as objs
-from . import scene
+from pivot_r.core.primitives import Primitive as P
+from pivot_r.sim import objects as objs
+from pivot_r.sim import scene
 
 LEVELS: tuple[int, ...] = (1, 2, 3, 4)
 # Where objects may stand (world metres). x is bounded by the Panda's comfortable reach in front and

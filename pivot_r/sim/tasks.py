@@ -12,11 +12,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import instructions as instr
-from . import objects as objs
-from . import scene
-from . import skills
-from .skills import DOOR_SKILLS, X_RANGE, Y_RANGE, check_level, check_skill, eligible_targets
+from pivot_r.sim import instructions as instr
+from pivot_r.sim import objects as objs
+from pivot_r.sim import scene
+from pivot_r.sim import skills
+from pivot_r.sim.skills import DOOR_SKILLS, X_RANGE, Y_RANGE, check_level, check_skill, eligible_targets
 
 GRIPPER_CLEARANCE = 0.075  # free gap between objects so open fingers fit between them
 DOOR_SWING_RADIUS = scene.DOOR_WIDTH + 0.08

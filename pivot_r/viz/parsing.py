@@ -16,8 +16,8 @@ from matplotlib.lines import Line2D
 import numpy as np
 import pandas as pd
 
-from ..primitives import Primitive
-from . import plots
+from pivot_r.core.primitives import Primitive
+from pivot_r.viz import plots
 
 DOOR_NAMES = ("door", "door handle")
 METRICS: dict[str, str] = {"skill_acc": "skill", "target_acc": "target", "primitive_acc": "current primitive"}
@@ -53,28 +53,41 @@ def target_point(env, name: str, objects: Sequence[dict] | None = None) -> np.nd
 
 
 def mark_targets(ax, env, targets: Mapping[str, str | None], camera: str = "policy",
-                 objects: Sequence[dict] | None = None, legend: bool = True) -> dict[str, np.ndarray]:
+                 objects: Sequence[dict] | None = None, legend: bool = True, lift: float = 0.11) -> dict[str, np.ndarray]:
     """Mark each parser's target (`targets`: parser name -> object name, None for "no answer") on the image
-    of `camera` already shown in `ax`. Returns the pixel each mark was drawn at."""
+    of `camera` already shown in `ax`. The marks do not sit on the object, where they would hide it: the parsers
+    that name one object get their marks side by side `lift` of the image's height above it (below it near the
+    top edge), and one arrow points from them at where the object stands. Returns the pixel each parser's arrow
+    points at (the object's position, projected)."""
     if not ax.images:
         raise ValueError("mark_targets draws on an image: call ax.imshow(...) first")
     h, w = ax.images[0].get_array().shape[:2]
-    drawn, handles = {}, []
+    drawn, handles, by_object = {}, [], {}
     for i, (key, name) in enumerate(targets.items()):
         s = _style(key, i)
         ring = s["marker"] == "o"
-        # legend entries at one size: a ring as large as the one drawn would cover its own label
         handles.append(Line2D([], [], marker=s["marker"], ls="none", markersize=8, markeredgewidth=2,
                               color=s["color"], markerfacecolor="none" if ring else s["color"],
                               label=f"{s['label']}: {name if name else 'no answer'}"))
-        if name is None:
-            continue
+        if name is not None:
+            by_object.setdefault(name, []).append((i, key, s))
+    for name, marks in by_object.items():
         uv = plots.project(env.unwrapped, target_point(env, name, objects), camera, w, h)[0]
-        # a ring is drawn hollow; line markers ("x", "+") take the colour as their line colour
-        kw = dict(facecolors="none", edgecolors=s["color"]) if ring else dict(color=s["color"])
-        ax.scatter([uv[0]], [uv[1]], marker=s["marker"], s=s["size"], linewidths=2.2, zorder=5 + i,
-                   **kw).set_path_effects(_STROKE)
-        drawn[key] = uv
+        below = uv[1] - lift * h < 0.06 * h            # no room above: the marks go under the object
+        row_v = uv[1] + (lift if below else -lift) * h
+        step = 0.075 * w
+        xs = uv[0] + (np.arange(len(marks)) - (len(marks) - 1) / 2) * step
+        ax.annotate("", xy=uv, xytext=(uv[0], row_v), annotation_clip=False,
+                    arrowprops=dict(arrowstyle="-|>", color="white", lw=1.4, shrinkA=7, shrinkB=4,
+                                    path_effects=[pe.withStroke(linewidth=3, foreground="black")]))
+        for x, (i, key, s) in zip(xs, marks):
+            ring = s["marker"] == "o"
+            # a ring is drawn hollow; line markers ("x", "+") take the colour as their line colour
+            kw = dict(facecolors="none", edgecolors=s["color"]) if ring else dict(color=s["color"])
+            size = 150 if ring else s["size"]
+            ax.scatter([x], [row_v], marker=s["marker"], s=size, linewidths=2.2, zorder=5 + i,
+                       **kw).set_path_effects(_STROKE)
+            drawn[key] = uv
     ax.set_xlim(-0.5, w - 0.5)
     ax.set_ylim(h - 0.5, -0.5)
     if legend:
@@ -200,17 +213,20 @@ def latency_table(parsers: Mapping[str, dict], source: str = "") -> pd.DataFrame
 
 
 def accuracy_bars(tables: Sequence[pd.DataFrame] | pd.DataFrame, goals: Mapping[str, Mapping[int, float]] | None = None,
-                  size: float = 3.4):
-    """One panel per metric: accuracy per level, one bar per (parser, source) row group. `goals`: metric label
-    -> {level: percent} drawn as short dashed lines (what the issue asks for)."""
+                  size: float = 3.4, goal_label: str = "goal"):
+    """One panel per metric: accuracy per level, one bar per (parser, source) row group; a bar of height 0 is
+    marked "0" so that it reads as measured, not missing. `goals`: metric label -> {level: percent}, drawn as
+    short dashed lines, each with its value under its level's name and one legend entry (`goal_label`). The
+    legend sits above the panels, clear of every bar."""
     table = pd.concat(list(tables)) if isinstance(tables, (list, tuple)) else tables
     table = table.reset_index()
     table["who"] = table["parser"] + (" · " + table["source"] if "source" in table else "")
     groups = list(dict.fromkeys(table["who"]))
     levels = sorted(table["level"].unique())
     labels = list(METRICS.values())
-    fig, axes = plt.subplots(1, len(labels), figsize=(size * len(labels), size), sharey=True)
+    fig, axes = plt.subplots(1, len(labels), figsize=(size * len(labels), size + 0.5), sharey=True)
     width = 0.8 / max(len(groups), 1)
+    goal_handle = None
     for ax, label in zip(axes, labels):
         for g, who in enumerate(groups):
             rows = table[table["who"] == who].set_index("level")
@@ -218,18 +234,27 @@ def accuracy_bars(tables: Sequence[pd.DataFrame] | pd.DataFrame, goals: Mapping[
             base = who.split(" ")[0]
             color = _style(base, g)["color"]
             hatch = "//" if "live" in who else None
-            ax.bar(np.arange(len(levels)) + (g - (len(groups) - 1) / 2) * width, vals, width, color=color,
-                   hatch=hatch, edgecolor="black", lw=0.5, label=who)
+            x = np.arange(len(levels)) + (g - (len(groups) - 1) / 2) * width
+            ax.bar(x, vals, width, color=color, hatch=hatch, edgecolor="black", lw=0.5, label=who)
+            for xi, v in zip(x, vals):
+                if v == 0:
+                    ax.text(xi, 1, "0", ha="center", va="bottom", fontsize=7)
+        ticks = [f"level {lv}" for lv in levels]
         for lv, goal in (goals or {}).get(label, {}).items():
             if lv in levels:
                 i = levels.index(lv)
-                ax.hlines(goal, i - 0.45, i + 0.45, colors="black", linestyles="--", lw=1)
-        ax.set_xticks(range(len(levels)), [f"level {lv}" for lv in levels])
+                goal_handle = ax.hlines(goal, i - 0.45, i + 0.45, colors="black", linestyles="--", lw=1.2)
+                ticks[i] += f"\ngoal ≥ {goal:g}"
+        ax.set_xticks(range(len(levels)), ticks, fontsize=8)
         ax.set_title(f"{label} accuracy", fontsize=9)
-        ax.set_ylim(0, 105)
+        ax.set_ylim(0, 110)
     axes[0].set_ylabel("% right")
-    axes[0].legend(fontsize=7, loc="lower left")
-    fig.tight_layout()
+    handles, names = axes[0].get_legend_handles_labels()
+    if goal_handle is not None:
+        handles.append(Line2D([], [], color="black", ls="--", lw=1.2))
+        names.append(goal_label)
+    fig.legend(handles, names, fontsize=7, loc="upper center", ncol=len(handles), frameon=False)
+    fig.tight_layout(rect=(0, 0, 1, 1 - 0.35 / fig.get_figheight()))
     return fig
 
 
@@ -237,7 +262,7 @@ def accuracy_bars(tables: Sequence[pd.DataFrame] | pd.DataFrame, goals: Mapping[
 def reading_table(replies: Sequence[tuple[str, object]], objects: Sequence[dict], width: int = 58) -> pd.DataFrame:
     """What `reply.read_do_action` makes of each (what is wrong with it, reply): the primitive, or the reason it
     counts as a failure. The reader never raises, so neither does this."""
-    from ..vlm import reply as rp
+    from pivot_r.vlm import reply as rp
 
     rows = []
     for case, text in replies:

@@ -7,8 +7,8 @@ import matplotlib.patheffects as pe
 import matplotlib.pyplot as plt
 import numpy as np
 
-from .. import primitives as prims
-from .. import waypoints as wp
+from pivot_r.core import primitives as prims
+from pivot_r.dataset import waypoints as wp
 
 PRIMITIVE_COLORS = dict(zip(prims.NAMES, plt.get_cmap("tab10").colors))
 POLICY_COLORS = dict(zip(wp.POLICIES, plt.get_cmap("Dark2").colors))
@@ -49,16 +49,18 @@ def image_grid(images, titles=(), cols: int = 4, size: float = 2.6, suptitle: st
 
 
 def brightness_curve(ax, times, brightness, marks=(), key_light=None):
-    """Mean image brightness over an episode, the frames shown marked; the key light's intensity on a twin axis."""
-    ax.plot(times, brightness, color="tab:orange", lw=1.6, label="mean image brightness")
+    """Mean image brightness over an episode, the frames shown marked; the key light's diffuse intensity (the
+    light's own setting, 0-1) on a twin axis. Each axis is labelled as its legend entry is, in its line's colour."""
+    bright_label, key_label = "mean image brightness (0-255)", "key light intensity (diffuse, 0-1)"
+    ax.plot(times, brightness, color="tab:orange", lw=1.6, label=bright_label)
     for t in marks:
         ax.axvline(times[t], color="0.5", ls=":", lw=1)
     ax.set_xlabel("time (s)")
-    ax.set_ylabel("mean brightness (0-255)")
+    ax.set_ylabel(bright_label, color="tab:orange", fontsize=8)
     if key_light is not None:
         twin = ax.twinx()
-        twin.plot(times, key_light, color="tab:blue", lw=1, ls="--", label="key light intensity")
-        twin.set_ylabel("key light diffuse", color="tab:blue")
+        twin.plot(times, key_light, color="tab:blue", lw=1, ls="--", label=key_label)
+        twin.set_ylabel(key_label, color="tab:blue", fontsize=8)
         lines = ax.get_lines()[:1] + twin.get_lines()
         ax.legend(lines, [l.get_label() for l in lines], fontsize=7, loc="upper right")
     else:
@@ -242,18 +244,41 @@ def waypoint_kinds(primitive: np.ndarray, state: np.ndarray, plan, dt: float = w
     return kinds
 
 
+FRAME_KIND_COLORS = {"PAC": "tab:blue", "RSC": "tab:red", "PAC + RSC": "tab:purple", "neither": "0.6"}
+
+
+def _crop_around(image: np.ndarray, uv, fraction: float) -> np.ndarray:
+    """A square of `fraction` of the image's height around pixel uv, moved inside the image where needed."""
+    h, w = image.shape[:2]
+    side = max(8, int(round(fraction * h)))
+    u0 = int(np.clip(round(uv[0] - side / 2), 0, max(w - side, 0)))
+    v0 = int(np.clip(round(uv[1] - side / 2), 0, max(h - side, 0)))
+    return image[v0:v0 + side, u0:u0 + side]
+
+
 def waypoint_frames_figure(rgb: np.ndarray, primitive: np.ndarray, state: np.ndarray, plan,
                            dt: float = wp.DEFAULT_DT, thresholds: wp.WaypointThresholds = wp.DEFAULT_THRESHOLDS,
-                           max_cols: int = 8):
-    """Rows = labelling policies; columns = the distinct waypoint frames each policy trains toward, each titled
-    with its frame index and what happens there (`waypoint_kinds`)."""
+                           max_cols: int = 8, policies=None, size: float = 1.55, zoom_env=None, zoom: float = 0.55,
+                           title: str = ""):
+    """Rows = labelling policies (`policies`, default all); columns = the distinct waypoint frames each policy
+    trains toward, each titled with its frame index and what happens there (`waypoint_kinds`) and framed in the
+    colour of what makes it an event (`FRAME_KIND_COLORS`: a PAC frame, an RSC frame, both, or neither).
+    With `zoom_env` (an env whose policy camera took the frames), each thumbnail is cropped to a square of
+    `zoom` of the image's height around the gripper (the state's grip site, projected): where PAC and RSC
+    differ is mostly in the hand, which a whole frame shows too small. `title` goes above the colour legend."""
+    policies = list(policies or wp.POLICIES)
     kinds = waypoint_kinds(primitive, state, plan, dt, thresholds)
-    size, fontsize = 1.55, 7
+    s = np.asarray(state, dtype=np.float64)
+    pac, rsc = set(wp.pac_frames(np.asarray(primitive)).tolist()), set(wp.rsc_frames(s, dt, thresholds).tolist())
+    fontsize = 7 if size < 2 else 8
     titles = {k: _wrap(f"{k}: {v}", size * 0.95, fontsize) for k, v in kinds.items()}
     lines = max(t.count("\n") + 1 for t in titles.values())
-    fig, axes = plt.subplots(len(wp.POLICIES), max_cols,
-                             figsize=(size * max_cols + 0.4, (size + lines * fontsize * 1.35 / 72) * len(wp.POLICIES)))
-    for row, policy in enumerate(wp.POLICIES):
+    top_in = 0.35 + 0.3 * bool(title)  # room for the legend (and the title above it)
+    fig, axes = plt.subplots(len(policies), max_cols, squeeze=False,
+                             figsize=(size * max_cols + 0.4, (size + lines * fontsize * 1.35 / 72) * len(policies) + top_in))
+    h, w = rgb.shape[1:3]
+    used = set()
+    for row, policy in enumerate(policies):
         frames = np.unique(wp.label(policy, primitive, state, dt, thresholds))
         shown = frames
         if len(frames) > max_cols:  # "next" and "interval" have many: show an even subsample
@@ -262,15 +287,48 @@ def waypoint_frames_figure(rgb: np.ndarray, primitive: np.ndarray, state: np.nda
             ax = axes[row, col]
             ax.set_xticks([])
             ax.set_yticks([])
-            if col < len(shown):
-                ax.imshow(rgb[shown[col]])
-                ax.set_title(titles[int(shown[col])], fontsize=fontsize)
-            else:
+            if col >= len(shown):
                 ax.axis("off")
+                continue
+            k = int(shown[col])
+            image = rgb[k]
+            if zoom_env is not None:
+                image = _crop_around(image, project(zoom_env, s[min(k, len(s) - 1), :3], "policy", w, h)[0], zoom)
+            ax.imshow(image)
+            ax.set_title(titles[k], fontsize=fontsize)
+            kind = {(True, True): "PAC + RSC", (True, False): "PAC", (False, True): "RSC"}.get((k in pac, k in rsc),
+                                                                                                 "neither")
+            used.add(kind)
+            for spine in ax.spines.values():
+                spine.set_edgecolor(FRAME_KIND_COLORS[kind])
+                spine.set_linewidth(3)
         note = f"{len(frames)} frame{'s' if len(frames) != 1 else ''}"
         if len(shown) < len(frames):
             note += f"\n({len(shown)} shown)"
         axes[row, 0].set_ylabel(f"{policy}\n{note}", fontsize=8)
+    handles = [plt.Rectangle((0, 0), 1, 1, fc="none", ec=FRAME_KIND_COLORS[k], lw=3) for k in FRAME_KIND_COLORS if k in used]
+    names = {"PAC": "PAC: a primitive completes", "RSC": "RSC: the hand rests or the fingers start to move",
+             "PAC + RSC": "both", "neither": "neither (next / interval)"}
+    height = fig.get_figheight()
+    if title:
+        fig.suptitle(title, fontsize=10, y=1 - 0.05 / height, va="top")
+    fig.legend(handles, [names[k] for k in FRAME_KIND_COLORS if k in used], loc="upper center", ncol=len(used),
+               fontsize=8, frameon=False, bbox_to_anchor=(0.5, 1 - (top_in - 0.35) / height))
+    fig.tight_layout(rect=(0, 0, 1, 1 - top_in / height))
+    return fig
+
+
+def segment_boxes(lengths: dict[str, list[int]], dt: float, title: str = "", size: tuple[float, float] = (8.0, 3.2)):
+    """`segment_lengths` drawn: one box per primitive name, segment lengths in seconds, each box's count under
+    its name."""
+    names = list(lengths)
+    fig, ax = plt.subplots(figsize=size)
+    ax.boxplot([np.asarray(lengths[n]) * dt for n in names], patch_artist=True,
+               boxprops=dict(facecolor="#9ecae1"), medianprops=dict(color="black", gid="median"))
+    ax.set_xticks(range(1, len(names) + 1), [f"{n}\n(n={len(lengths[n])})" for n in names], fontsize=8)
+    ax.set_xlabel("primitive")
+    ax.set_ylabel("seconds per segment")
+    ax.set_title(title, fontsize=9)
     fig.tight_layout()
     return fig
 

@@ -4,7 +4,7 @@ Everything here reads what the commands write, or the same dicts in memory, so a
 result and a small live run the same way:
     metrics.csv            `python -m pivot_r.train`            -> read_metrics, loss_curves
     <out>.log.csv          `python -m pivot_r.encoders.pretrain` -> pretrain_curves
-    encoder_probe.json     `python -m pivot_r.encoders.probe`    -> probe_table, probe_bars
+    encoder_probe.json     `python -m pivot_r.experiments.encoder_probe`    -> probe_table, probe_bars
     the presets            `pivot_r.models.config.PRESETS`       -> preset_sizes, module_sizes, attention_parameters
     results.json, episodes.jsonl, main_table.json, generalization.json   `python -m pivot_r.evaluate`, the
                            pipeline -> main_frame, generalization_frame, beside, success_bars, timing_frame,
@@ -57,7 +57,7 @@ COLUMN_TITLES = {"level_1": "Level 1", "level_2": "Level 2", "level_3": "Level 3
 def shown_path(path) -> Path:
     """A path as a notebook prints it: relative to the repository when it lies inside (PIVOT_R_DATA may move
     data/ elsewhere)."""
-    from ..config import ROOT
+    from pivot_r.core.config import ROOT
 
     path = Path(path)
     return path.relative_to(ROOT) if path.is_relative_to(ROOT) else path
@@ -91,38 +91,73 @@ def _frame(source) -> pd.DataFrame:
     return source if isinstance(source, pd.DataFrame) else read_metrics(source)
 
 
-def loss_curves(runs: Mapping[str, object], smooth: int = 1, size: tuple[float, float] = (11.0, 3.4)):
-    """Two panels: L_act (every model) and L_scene (the models that predict a scene), per step. Lines are the
-    training losses (a rolling mean over `smooth` logged rows), dots the validation losses on held-out demos.
-    `runs`: model name -> run folder, metrics.csv or its DataFrame."""
+def loss_curves(runs: Mapping[str, object], smooth: int = 1, panel: float = 2.7, bins: int = 256):
+    """L_act with one panel per model (the panels share their y axis, so heights compare across panels, and
+    curves that fall alike do not hide one another), the chance level ln(bins) dashed; then one panel of
+    L_scene for the models that predict a scene, on a log scale (PIVOT-R's waypoint and GR-1's next frame are
+    targets of very different difficulty). Lines are the training losses (a rolling mean over `smooth`
+    logged rows), dots the validation losses on held-out demos. `runs`: model name -> run folder, metrics.csv
+    or its DataFrame. Axes: the L_act panels in the order of `runs`, then the L_scene panel."""
     if not runs:
         raise ValueError("loss_curves needs at least one run")
-    fig, axes = plt.subplots(1, 2, figsize=size)
-    panels = (("loss_act", "L_act: cross-entropy over 7 x 256 bins"),
-              ("loss_scene", "L_scene: MSE of F_M' to the target frame's tokens"))
-    for i, (name, source) in enumerate(runs.items()):
-        df = _frame(source)
+    frames = {name: _frame(source) for name, source in runs.items()}
+    fig, axes = plt.subplots(1, len(frames) + 1, figsize=(panel * (len(frames) + 1.3), panel + 0.5),
+                             gridspec_kw=dict(width_ratios=[1] * len(frames) + [1.3]))
+    act_axes, scene = axes[:-1], axes[-1]
+    for ax in act_axes[1:]:
+        ax.sharey(act_axes[0])
+    for i, ((name, df), ax) in enumerate(zip(frames.items(), act_axes)):
         train = df[df["loss"].notna()] if "loss" in df else df.iloc[:0]
         val = df[df["val_loss"].notna()] if "val_loss" in df else df.iloc[:0]
-        for ax, (key, _) in zip(axes, panels):
+        c = color(name, i)
+        for key, target in (("loss_act", ax), ("loss_scene", scene)):
             if key not in train or train[key].isna().all():
                 continue  # a model without a scene prediction has no L_scene
             y = train[key].rolling(max(1, smooth), min_periods=1).mean()
-            ax.plot(train["step"], y, color=color(name, i), lw=1.4, label=f"{label(name)} (train)")
+            target.plot(train["step"], y, color=c, lw=1.4, label=f"{label(name)} (train)")
             vkey = f"val_{key}"
             if vkey in val and val[vkey].notna().any():
-                ax.plot(val["step"], val[vkey], "o", color=color(name, i), ms=4, mec="black", mew=0.5,
-                        label=f"{label(name)} (valid)")
-    for ax, (_, title) in zip(axes, panels):
-        ax.set_title(title, fontsize=9)
+                target.plot(val["step"], val[vkey], "o", color=c, ms=4, mec="black", mew=0.5,
+                            label=f"{label(name)} (valid)")
+        last = [f"{what} {df[k].dropna().iloc[-1]:.2f}" for what, k in (("train", "loss_act"), ("valid", "val_loss_act"))
+                if k in df and df[k].notna().any()]
+        ax.set_title(f"{label(name)}: L_act\n(last: {', '.join(last) or 'none logged'})", fontsize=9)
         ax.set_xlabel("training step")
-        if ax.lines:
-            ax.legend(fontsize=7)
-        else:
-            ax.text(0.5, 0.5, "no run with this loss", ha="center", va="center", transform=ax.transAxes)
-    axes[0].set_ylabel("loss")
+    chance = np.log(bins)
+    for ax in act_axes:
+        ax.axhline(chance, color="black", ls="--", lw=0.8, label=f"chance: ln {bins} = {chance:.2f}")
+        ax.legend(fontsize=7, loc="upper right")
+    act_axes[0].set_ylabel(f"L_act: cross-entropy over 7 x {bins} bins")
+    scene.set_title("L_scene: MSE of the predicted tokens\nto the target frame's (log scale)", fontsize=9)
+    scene.set_xlabel("training step")
+    if scene.lines:
+        scene.set_yscale("log")
+        scene.legend(fontsize=7)
+    else:
+        scene.text(0.5, 0.5, "no run with this loss", ha="center", va="center", transform=scene.transAxes)
     fig.tight_layout()
     return fig
+
+
+def loss_summary(runs: Mapping[str, object]) -> pd.DataFrame:
+    """The numbers behind `loss_curves`, one row per model: the first and last logged training L_act, the
+    last validation L_act, and the same for L_scene where the model has it (NaN where it has not). A notebook
+    quotes these rather than reading them off the figure."""
+    if not runs:
+        raise ValueError("loss_summary needs at least one run")
+    rows = {}
+    for name, source in runs.items():
+        df = _frame(source)
+        row = {}
+        for key, short in (("loss_act", "L_act"), ("loss_scene", "L_scene")):
+            train = df[key].dropna() if key in df else pd.Series(dtype=float)
+            val = df[f"val_{key}"].dropna() if f"val_{key}" in df else pd.Series(dtype=float)
+            row[f"{short} first"] = train.iloc[0] if len(train) else np.nan
+            row[f"{short} last"] = train.iloc[-1] if len(train) else np.nan
+            row[f"{short} valid last"] = val.iloc[-1] if len(val) else np.nan
+        row["steps"] = df["step"].max()
+        rows[label(name)] = row
+    return pd.DataFrame.from_dict(rows, orient="index").astype(float)
 
 
 def pretrain_curves(log, size: tuple[float, float] = (11.0, 3.0)):
@@ -149,6 +184,25 @@ def pretrain_curves(log, size: tuple[float, float] = (11.0, 3.0)):
         ax.set_ylim(bottom=0)
     fig.tight_layout()
     return fig
+
+
+def pretrain_summary(log) -> pd.DataFrame:
+    """The numbers behind `pretrain_curves`: each held-out read-out at the first and the last evaluation of a
+    pretraining log (<out>.log.csv or its DataFrame), and the change, with the direction that is better (retrieval
+    up, errors down). A notebook quotes these rather than reading them off the figure."""
+    df = log if isinstance(log, pd.DataFrame) else pd.read_csv(log)
+    if df.empty:
+        raise ValueError(f"{log}: the pretraining log has no rows yet")
+    first, last = df.iloc[0], df.iloc[-1]
+    rows = {"caption <-> frame retrieval (%)": (100 * first["retrieval_top1"], 100 * last["retrieval_top1"], "up"),
+            "chance (%)": (100 * first["chance"], 100 * last["chance"], ""),
+            "object keypoints (px of 224)": (first["kp_px"], last["kp_px"], "down"),
+            "gripper position (cm)": (first["grip_cm"], last["grip_cm"], "down")}
+    frame = pd.DataFrame.from_dict(rows, orient="index", columns=["first", "last", "better"])
+    frame.insert(2, "change", frame["last"] - frame["first"])
+    frame.attrs["steps"] = (int(first["step"]), int(last["step"]))
+    frame.columns.name = f"evaluations at steps {int(first['step'])} and {int(last['step'])}"
+    return frame
 
 
 # --------------------------------------------------------------------------------------------- probes
@@ -192,7 +246,7 @@ def trainable(module) -> int:
 
 def attention_parameters(model) -> int:
     """Trainable weights inside the attention layers (query, key/value and output projections) of a model."""
-    from ..models.blocks import Attention
+    from pivot_r.models.blocks import Attention
 
     return sum(trainable(m) for m in model.modules() if isinstance(m, Attention))
 
@@ -207,7 +261,7 @@ def module_sizes(model) -> dict[str, int]:
 def preset_sizes(presets: Mapping[str, object], models: Sequence[str] = ("pivot_r", "rt1", "bcz", "gr1")) -> pd.DataFrame:
     """Trainable parameters (millions) of each model under each preset, at the preset's default token widths,
     with PIVOT-R's scene and action modules and the share of all weights that sit in attention layers."""
-    from ..models import make_model
+    from pivot_r.models import make_model
 
     rows = []
     for preset_name, cfg in presets.items():
@@ -254,32 +308,162 @@ def generalization_frame(table: Mapping) -> pd.DataFrame:
 
 def paired_frame(table: Mapping) -> pd.DataFrame:
     """main_table.json's `paired_with_pivot_r`: one row per baseline, the episodes only PIVOT-R solved, those only
-    the baseline solved, and the exact McNemar p-value of that split (`pivot_r.paired`). Empty when the table has
-    no such entry (no PIVOT-R, or runs from before results.json kept their outcomes)."""
-    rows = {label(m): {"episodes": p["episodes"], "PIVOT-R only": p["pivot_r_only"], "baseline only": p[f"{m}_only"],
-                       "p (paired)": p["p_value"]} for m, p in (table.get("paired_with_pivot_r") or {}).items()}
-    return pd.DataFrame.from_dict(rows, orient="index")
+    the baseline solved, and the exact McNemar p-value of that split (`pivot_r.core.paired`). generalization.json
+    keeps one such split per variation: then one row per (baseline, variation). Empty when the table has no such
+    entry (no PIVOT-R, or runs from before results.json kept their outcomes)."""
+    def row(m: str, p: Mapping) -> dict:
+        return {"episodes": p["episodes"], "PIVOT-R only": p["pivot_r_only"], "baseline only": p[f"{m}_only"],
+                "p (paired)": p["p_value"]}
+
+    rows = {}
+    for m, p in (table.get("paired_with_pivot_r") or {}).items():
+        if "episodes" in p:
+            rows[label(m)] = row(m, p)
+        else:  # per variation
+            rows.update({(label(m), COLUMN_TITLES.get(v, v)): row(m, pv) for v, pv in p.items()})
+    frame = pd.DataFrame.from_dict(rows, orient="index")
+    if isinstance(frame.index, pd.MultiIndex):
+        frame.index.names = ["baseline", "variation"]
+    return frame
 
 
-def ablation_frame(tables: Mapping[str, Mapping]) -> pd.DataFrame:
-    """data/results/ablation_*.json by name: one row per (ablation, model) with the variant's success per level
-    and mean, the main run's mean beside it, the change, and where both runs kept their episodes' outcomes, the
-    exact McNemar p-value of the change on the same episodes (NaN otherwise). (The soft-target ablation calls its
-    reference "one_hot", the later ones "main_run".)"""
+# What each committed ablation (data/results/ablation_<name>.json) was compared with when it was measured: the run
+# it changes one thing of (README, docs/lab_notebook.md). The files themselves record as their "main run" the main
+# run of the day they were made, which for most of them is the run now called `paper-inputs`, not what they were
+# compared with. "main run": today's main run (main_table.json). None: not an ablation row of its own.
+ABLATION_REFERENCES: dict[str, str | None] = {
+    "next-frame": "main run",
+    "paper-inputs": "main run",
+    # the screen: a SimCLIP pretrained 700 steps and 1,500 training steps, against its own control
+    **dict.fromkeys(("s700-paper", "s700-objects", "s700-both"), "s700-control"),
+    "perceived-wpos": "perceived-r4",                 # trained on the fourth set of files
+    "perceived-actprompt": "perceived-rebuilt",       # trained on the rebuilt files
+    "perceived-la4": "perceived-rebuilt",
+    "perceived-noscene": "perceived",                 # the same files as `perceived`
+    # made before the cpu preset took the perceived target and the lag: against the run on the paper's inputs
+    **dict.fromkeys(("perceived", "privileged", "label_sigma", "more_demos", "noise03", "drift02", "kpstate",
+                     "kponly", "hist1", "long"), "paper-inputs"),
+    # repeats of `perceived` (repeat_frame shows them), the screen's control, and the main run itself
+    **dict.fromkeys(("perceived-rebuilt", "perceived-s0", "perceived-s1", "perceived-r4", "s700-control",
+                     "perceived-lag10"), None),
+}
+MAIN_RUN = "main run"
+
+
+def committed_evaluation(run: str | None, model: str, parser: str = "oracle", variation: str = "seen",
+                         preset: str = "cpu", eval_dir=None) -> dict | None:
+    """The results.json of one committed evaluation: `data/results/eval/<preset>[-<run>]/<model>-<parser>/
+    <variation>/` (run None or "main run": the main run's folder), or None when it is not there."""
+    if eval_dir is None:
+        from pivot_r.core.config import RESULTS_DIR
+
+        eval_dir = RESULTS_DIR / "eval"
+    folder = preset if run in (None, MAIN_RUN) else f"{preset}-{run}"
+    path = Path(eval_dir) / folder / f"{model}-{parser}" / variation / "results.json"
+    return json.loads(path.read_text()) if path.is_file() else None
+
+
+def ablation_frame(tables: Mapping[str, Mapping], references: Mapping[str, str | None] | None = None,
+                   main: Mapping | None = None, eval_dir=None) -> pd.DataFrame:
+    """data/results/ablation_*.json by name: one row per (compared with, ablation, model) with the variant's
+    success per level and mean, the mean of the run it is compared with, the change and, where both runs keep
+    their episodes' outcomes, how many episodes only the variant solved, only the reference, and the exact
+    McNemar p-value of that split on the same episodes (NaN and <NA> where the outcomes are not kept: no paired
+    test was possible, and none is shown).
+
+    `references`: ablation name -> the name of the run it was compared with (another key of `tables`, or
+    "main run" for `main`, main_table.json), or None to leave the ablation out (`ABLATION_REFERENCES` has the
+    committed ones). An ablation not named there is compared with the reference its file records ("main_run",
+    or "one_hot" for the soft-target ablation), shown as "as recorded". `eval_dir` (data/results/eval) is where
+    the outcomes are read from (`committed_evaluation`); without it, only the paired test a file records
+    against its own reference is shown."""
+    references = references or {}
     rows = {}
     for name, table in tables.items():
-        reference = table.get("main_run") or table.get("one_hot") or {}
-        pairs = table.get("paired_with_main_run") or {}
+        ref_name = references.get(name, "as recorded")
+        if ref_name is None:
+            continue
+        if ref_name == "as recorded":
+            reference = table.get("main_run") or table.get("one_hot") or {}
+        elif ref_name == MAIN_RUN:
+            reference = (main or {}).get("models") or {}
+        else:
+            reference = (tables.get(ref_name) or {}).get("models") or {}
+        recorded = (table.get("paired_with_main_run") or {}) if ref_name in ("as recorded", MAIN_RUN) else {}
+        preset, parser = table.get("preset", "cpu"), table.get("parser", "oracle")
         for m, row in table["models"].items():
-            main = reference.get(m, {}).get("mean", np.nan)
-            rows[(name, label(m))] = {**{c: row.get(c, np.nan) for c in (*LEVEL_COLUMNS, "mean")},
-                                      "main run mean": main, "change": row["mean"] - main,
-                                      "p (paired)": pairs.get(m, {}).get("p_value", np.nan)}
+            main_mean = reference.get(m, {}).get("mean", np.nan)
+            pair = recorded.get(m)
+            if eval_dir is not None and ref_name != "as recorded":
+                a = committed_evaluation(name, m, parser, preset=preset, eval_dir=eval_dir)
+                b = committed_evaluation(ref_name, m, parser, preset=preset, eval_dir=eval_dir)
+                if a and b and a.get("outcomes") and b.get("outcomes"):
+                    from pivot_r.core.paired import paired
+
+                    pair = paired(a, b, "variant", "main_run")
+            rows[(ref_name, name, label(m))] = {
+                **{c: row.get(c, np.nan) for c in (*LEVEL_COLUMNS, "mean")},
+                "compared-with mean": main_mean, "change": row["mean"] - main_mean,
+                "variant only": pair["variant_only"] if pair else pd.NA,
+                "reference only": pair["main_run_only"] if pair else pd.NA,
+                "p (paired)": pair["p_value"] if pair else np.nan}
     if not rows:
         raise ValueError("no ablation tables given")
-    frame = pd.DataFrame.from_dict(rows, orient="index").astype(float)
-    frame.index.names = ["ablation", "model"]
+    # the groups in the order `references` names them, the ablations in its order, the rest as given
+    groups = list(dict.fromkeys([r for r in references.values() if r is not None] + [k[0] for k in rows]))
+    order = list(references) + [n for n in tables if n not in references]
+    rows = dict(sorted(rows.items(), key=lambda kv: (groups.index(kv[0][0]), order.index(kv[0][1]))))
+    frame = pd.DataFrame.from_dict(rows, orient="index")
+    numbers = [c for c in frame.columns if c not in ("variant only", "reference only")]
+    frame[numbers] = frame[numbers].astype(float)
+    frame[["variant only", "reference only"]] = frame[["variant only", "reference only"]].astype("Int64")
+    frame.index.names = ["compared with", "ablation", "model"]
     return frame.rename(columns=COLUMN_TITLES)
+
+
+def parser_comparison(runs: Sequence[str], model: str = "pivot_r", parser: str = "grounded",
+                      eval_dir=None) -> pd.DataFrame:
+    """The same checkpoints evaluated with the privileged `oracle` parser and with `parser` (committed under
+    data/results/eval/cpu[-<run>]/<model>-<parser>/seen/), one row per run that has both: each mean success, the
+    change, and where both results keep their outcomes the episodes only one of the two solved and the exact
+    McNemar p-value (NaN and <NA> otherwise); then how many steps the parser gave no usable answer (the previous
+    primitive was kept) and its median milliseconds per call."""
+    from pivot_r.core.paired import paired
+
+    rows = {}
+    for run in runs:
+        a = committed_evaluation(run, model, parser, eval_dir=eval_dir)
+        b = committed_evaluation(run, model, "oracle", eval_dir=eval_dir)
+        if not (a and b):
+            continue
+        pair = paired(a, b, "parser", "oracle") if a.get("outcomes") and b.get("outcomes") else None
+        rows[run] = {"oracle mean": b["success"]["mean"], f"{parser} mean": a["success"]["mean"],
+                     "change": a["success"]["mean"] - b["success"]["mean"],
+                     f"{parser} only": pair["parser_only"] if pair else pd.NA,
+                     "oracle only": pair["oracle_only"] if pair else pd.NA,
+                     "p (paired)": pair["p_value"] if pair else np.nan,
+                     "steps without a usable answer": a.get("parser_failures"), "steps": a.get("steps"),
+                     f"{parser} ms p50": a["ms_per_step"]["parser"]["p50"]}
+    frame = pd.DataFrame.from_dict(rows, orient="index")
+    if len(frame):
+        for c in (f"{parser} only", "oracle only", "steps without a usable answer", "steps"):
+            frame[c] = frame[c].astype("Int64")
+    frame.index.name = f"{label(model)} checkpoint"
+    return frame
+
+
+def sensitivity_frame(results: Mapping[str, Mapping],
+                      conditions: Sequence[str] = ("real", "waypoint_true", "waypoint_current"),
+                      channel: str = "all") -> pd.DataFrame:
+    """sensitivity_*.json (`python -m pivot_r.experiments.sensitivity`) by name -> one row per name: the
+    teacher-forced mean action error (`channel`: xyz, rotation, gripper or all) under each condition (real inputs;
+    the true waypoint, or the current frame, in place of the predicted one). A model that predicts no waypoint has
+    NaN there."""
+    if not results:
+        raise ValueError("no sensitivity results given")
+    rows = {name: {c: (r["conditions"].get(c) or {}).get(channel, np.nan) for c in conditions}
+            for name, r in results.items()}
+    return pd.DataFrame.from_dict(rows, orient="index").astype(float)
 
 
 def repeat_frame(tables: Mapping[str, Mapping]) -> pd.DataFrame:
@@ -391,9 +575,9 @@ def per_skill_frame(summaries: Mapping[str, Mapping]) -> pd.DataFrame:
 
 
 def _plan_names(skill: str) -> list[str]:
-    from .. import primitives
+    from pivot_r.sim import skills
 
-    return [p.name for p in primitives.plan(skill, "X", second="B", direction="left")]
+    return [p.name for p in skills.plan(skill, "X", second="B", direction="left")]
 
 
 def _furthest(record: Mapping) -> tuple[int, list[str]]:
@@ -433,18 +617,21 @@ def failure_table(records: Sequence[Mapping]) -> pd.DataFrame:
 
 def approach_failures(records: Sequence[Mapping], near_cm: float = 2.5, still_steps: int = 10) -> pd.DataFrame:
     """How the failures that never finished the first primitive, *close to*, ended, from episode records
-    (evaluate's `closest_cm`, `still_steps`, `final_yaw_deg`, `direction`), per skill with an object target:
+    (evaluate's `closest_cm`, `still_steps`, `final_yaw_deg`, `direction`), per skill whose plan starts with
+    *close to* an object (not the doors, whose target is the handle, and not *place*, whose plan starts with
+    *move down* of an object already in the hand: its failures are in `failure_table`):
     - *came within near_cm*: the hand got that close to the target (for a push, to where the push starts) and
       the primitive still did not change (its check asks for 8-12 mm);
     - *ended still*: the hand stood still for the last `still_steps` steps or more, however far away;
     - *turned for another push* (pushes only): the final yaw is more than 45 degrees from the push's, as for
       the push the other way.
     `closest cm` is the median of the nearest approach."""
-    from ..sim import skills as sk
+    from pivot_r.sim import skills as sk
 
     rows = {}
     for r in records:
-        if r["success"] or int(r["furthest_primitive"]) != 0 or r["target"] == "door":
+        if (r["success"] or int(r["furthest_primitive"]) != 0 or r["target"] == "door"
+                or _plan_names(r["skill"])[0] != "close to"):
             continue
         if r.get("closest_cm") is None:
             raise ValueError(f"episode {r.get('key')}: no closest_cm (its log predates it): evaluate again")
@@ -471,7 +658,8 @@ def approach_failures(records: Sequence[Mapping], near_cm: float = 2.5, still_st
 def read_episodes(run) -> list[dict]:
     """The episode records of an evaluation folder: its episodes.jsonl in log order, or where that log is not
     there (logs are not committed), the outcome columns its results.json keeps (`evaluate.OUTCOME_KEYS`)."""
-    from ..evaluate import LOG_NAME, RESULTS_NAME, read_log
+    from pivot_r.evaluation.log import LOG_NAME, read_log
+    from pivot_r.evaluation.tables import RESULTS_NAME
 
     path = Path(run)
     log = path / LOG_NAME if path.is_dir() else path
@@ -485,18 +673,37 @@ def read_episodes(run) -> list[dict]:
     return [dict(zip(outcomes, row)) for row in zip(*outcomes.values())]
 
 
+def strip_steps(qpos: Sequence[np.ndarray], count: int, spacing: str = "time") -> list[int]:
+    """Which steps of a recorded episode (its qpos per step) a strip of `count` frames shows, the first and the
+    last always among them. spacing "time": evenly spaced in time. "motion": evenly spaced along the path the
+    simulator's state travelled (the cumulative change of qpos, arm and objects), so a policy that moves early and
+    then stands still is shown where it moved, not in six copies of its stillness; an episode in which nothing
+    moved falls back to "time"."""
+    if spacing not in ("time", "motion"):
+        raise ValueError(f"spacing must be 'time' or 'motion', not {spacing!r}")
+    T = len(qpos)
+    if spacing == "motion" and T > 1:
+        path = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(np.asarray(qpos, float), axis=0), axis=1))])
+        if path[-1] > 1e-9:
+            marks = np.linspace(0.0, path[-1], count)
+            steps = {int(min(np.searchsorted(path, m), T - 1)) for m in marks[1:-1]} | {0, T - 1}
+            return sorted(steps)
+    return sorted({int(round(t)) for t in np.linspace(0, T - 1, count)})
+
+
 def frame_strip(env, qpos: Sequence[np.ndarray], count: int = 6, cameras: Sequence[str] = ("overview",),
-                width: int = 320, height: int = 240) -> tuple[list[int], list[np.ndarray]]:
-    """`count` evenly spaced frames of a recorded episode (its qpos per step), rendered with the visual meshes from
-    each camera in turn: (steps, images), the images camera by camera (one grid row per camera with cols=count).
-    The env's episode state is overwritten (reset it before stepping again)."""
+                width: int = 320, height: int = 240, spacing: str = "time") -> tuple[list[int], list[np.ndarray]]:
+    """`count` frames of a recorded episode (its qpos per step; which ones: `strip_steps` with `spacing`),
+    rendered with the visual meshes from each camera in turn: (steps, images), the images camera by camera (one
+    grid row per camera with cols=count). The env's episode state is overwritten (reset it before stepping
+    again)."""
     import mujoco
 
     if count < 1 or len(qpos) == 0 or not cameras:
         raise ValueError(f"frame_strip needs count >= 1, a non-empty qpos list and a camera (got {count}, "
                          f"{len(qpos)} states, cameras {list(cameras)})")
     env = env.unwrapped
-    steps = sorted({int(round(t)) for t in np.linspace(0, len(qpos) - 1, count)})
+    steps = strip_steps(qpos, count, spacing)
     images = {camera: [] for camera in cameras}
     for t in steps:
         env.data.qpos[:] = qpos[t]
@@ -511,7 +718,8 @@ def replay_frames(policy_factory: Callable, record: Mapping, *, image_size: int,
     """Re-run one logged episode from its seed (evaluation is deterministic for a deterministic policy) and
     render `count` frames of it: (the re-run's record, steps, images). Compare the record with the logged one
     to check it is the same episode."""
-    from ..evaluate import PHRASING, EpisodeJob, EpisodeRunner
+    from pivot_r.evaluation.episodes import EpisodeJob, PHRASING
+    from pivot_r.evaluation.runner import EpisodeRunner
 
     runner = EpisodeRunner({"image_size": image_size, "control_hz": control_hz, "parser": parser,
                             "variation": record["variation"], "phrasing": record.get("phrasing", PHRASING),
@@ -529,4 +737,5 @@ __all__ = ["PAPER_MAIN", "PAPER_GENERALIZATION", "LEVEL_COLUMNS", "VARIATION_COL
            "read_metrics", "loss_curves", "pretrain_curves", "probe_table", "probe_bars", "attention_parameters",
            "module_sizes", "preset_sizes", "main_frame", "generalization_frame", "paper_frame", "beside",
            "success_bars", "timing_frame", "per_skill_frame", "stopped_at", "failure_table", "read_episodes",
-           "frame_strip", "replay_frames"]
+           "frame_strip", "strip_steps", "replay_frames", "loss_summary", "pretrain_summary", "paired_frame", "ablation_frame",
+           "ABLATION_REFERENCES", "committed_evaluation", "parser_comparison", "sensitivity_frame", "approach_failures", "repeat_frame", "repeat_dots"]

@@ -4,12 +4,33 @@
     grounded  instruction + object list (perfect perception) + robot state; MiniLM for meaning, rules for space
     smollm    the paper's three-round dialogue with the bundled SmolLM2-135M (text only)
     hf-vlm    the same prompts with the image, for a local transformers vision-language model directory
+
+The modules, one concept each (read a parser's module first; it names the others it uses):
+
+    base          Observation, Parse, TaskPlan, NoMatchingObject; PrimitiveParser counts failures
+    oracle        the privileged upper bound
+    grounded      the grounded parser: read, ground, track
+      phrases       the instruction's clauses and noun phrases
+      reading       which skill, object phrases and direction an instruction asks for
+      grounding     which scene object a referring expression means
+        lexicon       the words the grammar knows, and the tokenizer
+        expressions   the grammar: a phrase read into a Description
+        things        scene objects (info["objects"]) with the catalogue's knowledge of them
+        relations     side / size selectors and relations to an anchor object
+        encoder       the bundled MiniLM sentence encoder, for meaning
+      tracking      progress through the plan from observations, with sim.progress's thresholds
+    llm           smollm and hf-vlm: the paper's three-round dialogue
+      prompts       the rounds' prompts
+      reply         a model's answer read as a primitive, or a reason
+        reply_json    the JSON in a reply, repaired; keys under any alias
+        reply_actions action words to primitives and directions
+        reply_targets target text to a scene object
 """
 from __future__ import annotations
 
 from importlib import import_module
 
-from .base import NoMatchingObject, Observation, Parse, PrimitiveParser, TaskPlan
+from pivot_r.vlm.base import NoMatchingObject, Observation, Parse, PrimitiveParser, TaskPlan
 
 # name -> "module:class"; imported on demand so `oracle` never loads a language model
 PARSERS: dict[str, str] = {

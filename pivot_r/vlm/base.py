@@ -18,7 +18,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from ..primitives import Primitive
+from pivot_r.core.primitives import Primitive
 
 
 class NoMatchingObject(LookupError):

@@ -1,7 +1,7 @@
 """The privileged upper bound: the simulator's own current primitive (`info["primitive"]`)."""
 from __future__ import annotations
 
-from .base import Observation, Parse, PrimitiveParser, TaskPlan
+from pivot_r.vlm.base import Observation, Parse, PrimitiveParser, TaskPlan
 
 
 class OracleParser(PrimitiveParser):

@@ -14,8 +14,8 @@ Every prompt has the paper's parts in the paper's order: who the robot is and wh
 format, the menu of actions (or skills), one worked example, then the input.
 
 The action menu uses the paper's words (move to, clamp, unclamp, lift, screw, push / pull + direction) plus
-the three MiniWave needs that the paper's menu has no word for (lower, open, close); `reply.py` maps every
-menu word onto the 10 primitives of `pivot_r.primitives`. Each builder returns the user message; a parser may
+the three MiniWave needs that the paper's menu has no word for (lower, open, close); `reply_actions.py` maps
+every menu word onto the 10 primitives of `pivot_r.core.primitives`. Each builder returns the user message; a parser may
 prime the assistant's answer with `PREFILL[round]`, the opening of the JSON the round asks for, which keeps a
 small model inside the format.
 
@@ -30,9 +30,9 @@ from typing import Sequence
 
 import numpy as np
 
-from ..primitives import Primitive
-from ..sim import scene as sim_scene
-from ..sim import skills as skill_registry
+from pivot_r.core.primitives import Primitive
+from pivot_r.sim import scene as sim_scene
+from pivot_r.sim import skills as skill_registry
 
 ROUNDS: tuple[str, ...] = ("scene", "actions", "do_action", "instruction", "new_task")
 
@@ -41,7 +41,7 @@ ROLE = ("You are planning for a Franka Panda robot arm that learns manipulation 
         "What the arm can do: move its gripper, turn its gripper, and clamp or unclamp the gripper's fingers. "
         "Nothing else can act: every task must be done with this one arm.")
 
-# The paper's action words (left) and what each does; reply.py maps them onto the primitives.
+# The paper's action words (left) and what each does; reply_actions.py maps them onto the primitives.
 ACTION_MENU: dict[str, str] = {
     "move to": "bring the gripper close to an object",
     "clamp": "close the gripper on the object to hold it",

@@ -1,80 +1,28 @@
 """Reading what a language model answers: any string in, a validated `Primitive` (or a reason) out.
 
-Models wrap their JSON in code fences and chatter, use single quotes, leave trailing commas, drop the
-colon after a key (the paper's own format has `"do_action" {`), forget keys, and name actions in their own
-words. The reader copes with all of that and never raises: every reply becomes either a `Primitive` whose
-target is one of the scene's objects (or the door / door handle), or a reason string that the parser counts
-as a failure (the previous primitive is then kept, `base.PrimitiveParser`).
+One reader per dialogue round: the scene (`read_text`), the plan (`read_actions`), the action to do now
+(`read_do_action`), a target (`read_target`) and the new-task prompt (`read_new_task`). None of them raises:
+every reply becomes either a `Primitive` whose target is one of the scene's objects (or the door / door
+handle), or a reason string that the parser counts as a failure (the previous primitive is then kept,
+`base.PrimitiveParser`).
 
-Steps: find the JSON (fenced blocks first, then the whole text; missing colons and braces put back;
-`json-repair` for the rest) -> find the key the round asked for, under any of its aliases and at any depth
--> read the action words (`pivot_r.primitives` synonyms plus `EXTRA_SYNONYMS` below; "move left" is a push
-to the left, as in the paper's new-task example) -> match the target against the scene's objects (exact name,
-then name words, catalogue synonyms, colour, shape and category, then near-miss spelling). When no JSON
-holds a usable answer, `"action": ..., "target": ...` fields and finally plain sentences ("Clamp the apple.")
-are read from the text.
+Steps, one module each: find the JSON and the key the round asked for, under any of its aliases and at any
+depth (`reply_json.py`) -> read the action words (`reply_actions.py`) -> match the target against the
+scene's objects (`reply_targets.py`). When no JSON holds a usable answer, `"action": ..., "target": ...`
+fields and finally plain sentences ("Clamp the apple.") are read from the text.
 """
 from __future__ import annotations
 
-import difflib
-import functools
-import json
 import re
 from dataclasses import dataclass
 from typing import Any, Sequence
 
-import json_repair
+from pivot_r.core import primitives as prims
+from pivot_r.core.primitives import DIRECTIONAL, Primitive
+from pivot_r.vlm.reply_actions import plain_words, read_action, split_direction
+from pivot_r.vlm.reply_json import MAX_DEPTH, clip, find_key, load_json, norm_key, strings
+from pivot_r.vlm.reply_targets import DOOR, match_target
 
-from .. import primitives as prims
-from ..primitives import DIRECTIONAL, DIRECTIONS, Primitive
-from ..sim import objects as catalog
-
-MAX_CHARS = 8000           # longer replies are cut: the reader's time stays bounded whatever a model writes
-MAX_DEPTH = 8              # how deep keys are looked for in nested JSON
-DOOR, HANDLE = "door", "door handle"
-
-# Action words models use that `pivot_r.primitives.SYNONYMS` lacks (the paper's menu has "screw"; phrases
-# about the gripper itself must not read as the door primitives "open"/"close").
-EXTRA_SYNONYMS: dict[str, str] = {
-    "screw": "rotate", "unscrew": "rotate", "rotate gripper": "rotate", "turn gripper": "rotate",
-    "close gripper": "grasp", "close the gripper": "grasp", "close the gripper on": "grasp",
-    "open gripper": "release", "open the gripper": "release", "release gripper": "release",
-    "pick": "grasp", "take": "grasp", "catch": "grasp", "clasp": "grasp", "clench": "grasp",
-    "place": "move down", "put": "move down", "put it down": "move down", "lower down": "move down",
-    "move downward": "move down", "move downwards": "move down", "go down": "move down", "descend": "move down",
-    "move upward": "move up", "move upwards": "move up", "go up": "move up", "raise up": "move up",
-    "elevate": "move up",
-    "move closer to": "close to", "move near": "close to", "move over to": "close to", "get close to": "close to",
-    "go near": "close to", "go close to": "close to", "come close to": "close to", "navigate to": "close to",
-    "approach to": "close to", "move gripper to": "close to", "move the gripper to": "close to",
-    "unclasp": "release", "open fingers": "release", "open the fingers": "release",
-    "slide": "push", "press": "push", "swing open": "open", "swing shut": "close", "swing closed": "close",
-}
-DIRECTION_WORDS: dict[str, str] = {**{d: d for d in DIRECTIONS}, **prims.DIRECTION_SYNONYMS,
-                                   "away": "front", "ahead": "front", "forwards": "front", "behind": "back",
-                                   "anticlockwise": "counterclockwise", "counter clockwise": "counterclockwise",
-                                   "anti clockwise": "counterclockwise", "toward me": "back", "towards me": "back",
-                                   "toward you": "back", "towards you": "back", "toward the robot": "back",
-                                   "towards the robot": "back"}
-_DIRECTION_RE = re.compile(r"\b(?:to the |towards? the |to )?(" + "|".join(
-    sorted((re.escape(w) for w in DIRECTION_WORDS), key=len, reverse=True)) + r")\b")
-# "move left the cup", "move it to the right": carrying/pushing sideways is the push primitive (paper)
-_MOVE_DIRECTION = re.compile(r"^(?:move|shift|carry|bring|slide|take)\s+(?:it\s+|the object\s+)?"
-                             r"(?:to the\s+|towards? the\s+)?"
-                             r"(left|right|front|back|forward|forwards|backward|backwards|away|ahead)\b(.*)$")
-_FILLER = re.compile(r"^(?:(?:step\s*)?\d+\s*|then |now |next |first |finally |i will |i would |we should |"
-                     r"the robot should |robot should |should |please |action |to )+")
-# Target words that name no object: the gripper, "it", "the object". They take the caller's default target.
-GENERIC = frozenset({"it", "object", "item", "thing", "target", "target object", "gripper", "robot", "arm", "hand",
-                     "fingers", "robot arm", "robotic arm", "held object", "object in hand", "same object", "one"})
-NONE_WORDS = frozenset({"none", "nothing", "no object", "null", "n a", "na", "unknown", "no match", "no target"})
-SHAPE_WORDS: dict[str, frozenset] = {
-    "sphere": frozenset({"sphere", "spherical", "ball", "round", "orb"}),
-    "cylinder": frozenset({"cylinder", "cylindrical", "tube", "can", "bottle", "tub"}),
-    "box": frozenset({"box", "cube", "block", "rectangular", "rectangle", "square", "carton"}),
-}
-COLOURS = frozenset({o.color for o in catalog.CATALOG} | {"black", "brown", "grey", "gray", "silver", "gold",
-                                                          "beige", "violet", "cyan", "magenta"})
 # Keys a round's answer may sit under (compared lower-case, letters only).
 KEYS: dict[str, frozenset] = {
     "do_action": frozenset({"doaction", "currentaction", "actionnow", "nextaction", "actiontodo", "do",
@@ -124,220 +72,10 @@ class NewTask:
     problems: tuple[str, ...] = ()
 
 
-# ----------------------------------------------------------------------------------------------- the JSON
-_MISSING_COLON = re.compile(r"""(["'][A-Za-z_ ]{1,40}["'])\s*(?=[\[{])""")   # '"do_action" {' -> '"do_action": {'
-_LEADING_KEY = re.compile(r"""["'][A-Za-z_][A-Za-z_ ]{0,40}["']\s*:""")   # quoted: prose "Sure: {...}" is no key
-_FENCE = re.compile(r"```[A-Za-z]*[ \t]*\n?(.*?)(?:```|\Z)", re.S)
-
-
-def _text(reply: Any) -> str:
-    text = reply if isinstance(reply, str) else ("" if reply is None else str(reply))
-    return text[:MAX_CHARS]
-
-
-def _decode(chunk: str) -> Any:
-    """Strict JSON first (fast, exact), then json-repair; None when neither finds an object or list."""
-    try:
-        value, _ = json.JSONDecoder().raw_decode(chunk)
-        if isinstance(value, (dict, list)) and value:
-            return value
-    except (ValueError, RecursionError):
-        pass
-    try:
-        value = json_repair.loads(chunk)
-    except Exception:  # json-repair is a heuristic parser: deep nesting raises RecursionError, for one
-        return None
-    return value if isinstance(value, (dict, list)) and value else None
-
-
-def _chunks(text: str) -> list[str]:
-    """Where JSON may be: each fenced block, then the whole text; each from its first key, brace or bracket."""
-    out = []
-    for chunk in [*_FENCE.findall(text), text]:
-        chunk = _MISSING_COLON.sub(r"\1: ", chunk.replace('"""', "").replace("'''", ""))
-        brace = min((i for i in (chunk.find("{"), chunk.find("[")) if i >= 0), default=-1)
-        key = _LEADING_KEY.search(chunk)
-        if key and (brace < 0 or key.start() < brace):
-            out.append("{" + chunk[key.start():] + "}")     # '"actions": [...]' without its braces
-        if brace >= 0:
-            out.append(chunk[brace:])
-    return out
-
-
-def load_json(reply: Any) -> Any:
-    """The first JSON object or list in a reply (repaired as needed), or None."""
-    return _load(_text(reply))
-
-
-@functools.lru_cache(maxsize=32)
-def _load(text: str) -> Any:
-    # cached: each reader looks at a reply's JSON more than once (the values are only ever read)
-    for chunk in _chunks(text):
-        value = _decode(chunk)
-        if value is not None:
-            return value
-    return None
-
-
-def _norm_key(key: Any) -> str:
-    return re.sub(r"[^a-z]", "", str(key).lower())
-
-
-def find_key(data: Any, aliases: frozenset, depth: int = 0) -> tuple[bool, Any]:
-    """(found, value) of the first key in `aliases`, breadth first within each dict, down to MAX_DEPTH."""
-    if depth > MAX_DEPTH:
-        return False, None
-    if isinstance(data, dict):
-        for k, v in data.items():
-            if _norm_key(k) in aliases:
-                return True, v
-        children = list(data.values())
-    elif isinstance(data, list):
-        children = data
-    else:
-        return False, None
-    for child in children:
-        found, value = find_key(child, aliases, depth + 1)
-        if found:
-            return True, value
-    return False, None
-
-
-# -------------------------------------------------------------------------------------------- action words
-def _words(text: Any) -> str:
-    """Lower case, possessives and punctuation gone, single spaces."""
-    t = str(text).lower().replace("'s ", " ").replace("_", " ").replace("-", " ")
-    return re.sub(r"\s+", " ", re.sub(r"[^a-z0-9 ]+", " ", t)).strip()
-
-
-def _direction(text: str) -> tuple[str | None, str]:
-    """A direction word in `text` (normalised) and the text without it."""
-    m = _DIRECTION_RE.search(text)
-    if not m:
-        return None, text
-    return DIRECTION_WORDS[m.group(1)], (text[: m.start()] + " " + text[m.end():]).strip()
-
-
-# every action word -> its primitive, longest first, so "close the gripper" wins over "close", "pick up" over "pick"
-_VERBS = sorted({**{w: prims.normalize(w) for w in (*prims.NAMES, *prims.SYNONYMS)}, **EXTRA_SYNONYMS}.items(),
-                key=lambda kv: len(kv[0]), reverse=True)
-
-
-def _read_verb(t: str) -> tuple[str, str | None, str] | None:
-    m = _MOVE_DIRECTION.match(t)
-    if m:
-        return "push", DIRECTION_WORDS[m.group(1)], m.group(2).strip()
-    for word, name in _VERBS:
-        if t == word or t.startswith(word + " "):
-            return prims.parse(name + t[len(word):])         # the primitive's own name: parse finds directions
-    return None
-
-
-def read_action(text: Any) -> tuple[str, str | None, str] | None:
-    """(primitive, direction, rest of the text) from action words like 'Clamp the cola can', 'move left',
-    'screw', 'open the gripper'; a verb later in a sentence is found too ('I will clamp it'). None if none."""
-    t = _FILLER.sub("", _words(text)[:300]).strip()
-    if not t:
-        return None
-    words = t.split(" ")
-    for start in range(min(len(words), 12)):
-        got = _read_verb(" ".join(words[start:]))
-        if got is not None:
-            name, direction, rest = got
-            if name in DIRECTIONAL and direction is None:
-                direction, rest = _direction(rest)
-            return name, direction if name in DIRECTIONAL else None, re.sub(r"^(the|a|an)\s+", "", rest).strip()
-    return None
-
-
-# ------------------------------------------------------------------------------------------------ targets
-@dataclass(frozen=True)
-class _Candidate:
-    name: str
-    phrases: tuple[str, ...]        # the name first, then catalogue synonyms
-    color: str = ""
-    shape: str = ""
-    category: str = ""
-
-
-def _candidates(objects: Sequence[Any]) -> list[_Candidate]:
-    out = []
-    for o in objects or ():
-        if isinstance(o, dict):
-            name = str(o.get("name", ""))
-            color, shape, category = (str(o.get(k, "")) for k in ("color", "shape", "category"))
-        else:
-            name, color, shape, category = str(o), "", "", ""
-        spec = catalog.BY_NAME.get(name)
-        if spec is not None:
-            color, shape, category = color or spec.color, shape or spec.shape, category or spec.category
-        synonyms = tuple(_words(s) for s in spec.synonyms) if spec else ()
-        if name and name not in (DOOR, HANDLE):
-            out.append(_Candidate(name, (_words(name), *synonyms), color, shape, category))
-    return out
-
-
-def _has(text: str, phrase: str) -> bool:
-    return bool(phrase) and re.search(rf"\b{re.escape(phrase)}\b", text) is not None
-
-
-def _score(t: str, words: set[str], c: _Candidate, nouns: set[str]) -> int:
-    """How well target text `t` fits an object: its name counts most, then a synonym, words of its name,
-    its colour, shape and category; a colour that is not its own, or a noun that only other objects are
-    called by ('the blue cup' for the water bottle), counts against it."""
-    score = 0
-    own = {w for p in c.phrases for w in p.split()}
-    if words & (nouns - own):
-        score -= 3
-    if _has(t, c.phrases[0]):
-        score = 10 + len(c.phrases[0].split())
-    elif any(_has(t, p) for p in c.phrases[1:]):
-        score = 6 + max(len(p.split()) for p in c.phrases[1:] if _has(t, p))
-    score += 3 * len(words & set(c.phrases[0].split()))
-    if c.color and c.color in words:
-        score += 2
-    elif words & (COLOURS - {c.color}):
-        score -= 8
-    if words & SHAPE_WORDS.get(c.shape, frozenset()):
-        score += 2
-    if c.category and c.category in words:
-        score += 2
-    return score
-
-
-def match_target(text: Any, objects: Sequence[Any], default: str | None = None) -> tuple[str | None, str]:
-    """(name, "") for the scene object, "door" or "door handle" that `text` names, else (None, reason).
-    Near misses match ('the red cola can' -> 'cola can', 'cola cna' -> 'cola can'); words that name no object
-    ('it', 'the gripper') give `default` when there is one; an ambiguous text ('the bottle' with two) fails."""
-    t = re.sub(r"^(?:(?:the|a|an|to|towards?|on|onto|at|of|with|over|near|target|object)\s+)+", "",
-               _words(text)[:200]).strip()
-    if not t or t in GENERIC:
-        return (default, "") if default else (None, f"the target {str(text)[:60]!r} names no object")
-    if t in NONE_WORDS:
-        return None, "the reply names no object"
-    cands = _candidates(objects)
-    names = [c.name for c in cands]
-    if t in names:
-        return t, ""
-    words = set(t.split())
-    if words & {"door", "cabinet", "cupboard"} or t == "handle":
-        return (HANDLE if "handle" in words else DOOR), ""
-    nouns = {w for c in cands for p in c.phrases for w in p.split()} - COLOURS
-    scored = sorted(((_score(t, words, c, nouns), c.name) for c in cands), reverse=True)
-    if scored and scored[0][0] >= 2 and (len(scored) == 1 or scored[0][0] > scored[1][0]):
-        return scored[0][1], ""
-    phrases = {p: c.name for c in cands for p in c.phrases}
-    close = difflib.get_close_matches(t, list(phrases), n=1, cutoff=0.8)
-    if close:
-        return phrases[close[0]], ""
-    why = "could mean several objects" if scored and scored[0][0] >= 2 else "matches no object"
-    return None, f"the target {str(text)[:60]!r} {why} (scene: {', '.join(names) or 'no objects'}, door, door handle)"
-
-
 # --------------------------------------------------------------------------------------- one action, a plan
 def _field(item: dict, aliases: frozenset) -> Any:
     for k, v in item.items():
-        if _norm_key(k) in aliases:
+        if norm_key(k) in aliases:
             return v
     return None
 
@@ -371,12 +109,12 @@ def to_primitive(item: Any, objects: Sequence[Any], default_target: str | None =
     target_text = target if isinstance(target, str) and target.strip() else rest
     if name in DIRECTIONAL and direction is None:
         for text in (direction_text, target_text):
-            if isinstance(text, str) and (direction := _direction(_words(text))[0]):
+            if isinstance(text, str) and (direction := split_direction(plain_words(text))[0]):
                 break
     if name in DIRECTIONAL and isinstance(target_text, str):
-        target_text = _direction(_words(target_text))[1]
+        target_text = split_direction(plain_words(target_text))[1]
     if name in ("move up", "move down") and isinstance(target_text, str):   # "lift it up"
-        target_text = re.sub(r"\b(?:up|down|upwards?|downwards?|please)\b", " ", _words(target_text))
+        target_text = re.sub(r"\b(?:up|down|upwards?|downwards?|please)\b", " ", plain_words(target_text))
     if name in ("open", "close") and not str(target_text or "").strip():
         target_text = DOOR                                   # "open" alone: the door is all MiniWave opens
     found, reason = match_target(target_text or "", objects, default_target)
@@ -402,7 +140,7 @@ def _sentences(text: str) -> list[str]:
 
 def read_do_action(reply: Any, objects: Sequence[Any], default_target: str | None = None) -> Reply:
     """Round 3's answer (`{"do_action": {"action", "target"}}`) as a primitive, or why it is unusable."""
-    text = _text(reply)
+    text = clip(reply)
     data = load_json(text)
     items: list[Any] = []
     if data is not None:
@@ -425,7 +163,7 @@ def read_do_action(reply: Any, objects: Sequence[Any], default_target: str | Non
 
 def read_actions(reply: Any, objects: Sequence[Any]) -> Actions:
     """Round 2's answer (`{"actions": [...]}`) as a plan. A step that says 'it' acts on the step before's target."""
-    text = _text(reply)
+    text = clip(reply)
     data = load_json(text)
     steps: list[Any] = []
     if data is not None:
@@ -450,14 +188,14 @@ def read_actions(reply: Any, objects: Sequence[Any]) -> Actions:
 
 def read_text(reply: Any, key: str) -> str | None:
     """A free-text field (`scene`, `instruction`): from the JSON, else the prose itself, else None."""
-    text = _text(reply)
+    text = clip(reply)
     data = load_json(text)
     if data is not None:
         found, value = find_key(data, KEYS[key])
         if found and isinstance(value, str) and value.strip():
             return re.sub(r"\s+", " ", value).strip()[:600]
         if not found:                                          # JSON under another key: its strings
-            said = " ".join(v.strip() for v in _strings(data) if v.strip())
+            said = " ".join(v.strip() for v in strings(data) if v.strip())
             if re.search(r"[A-Za-z]{2}", said):
                 return re.sub(r"\s+", " ", said)[:600]
     prose = re.sub(r"```[A-Za-z]*|[{}\[\]\"]", " ", text)
@@ -466,18 +204,9 @@ def read_text(reply: Any, key: str) -> str | None:
     return prose[:600] if re.search(r"[A-Za-z]{2}", prose) else None
 
 
-def _strings(data: Any, depth: int = 0) -> list[str]:
-    if depth > MAX_DEPTH:
-        return []
-    if isinstance(data, str):
-        return [data]
-    values = data.values() if isinstance(data, dict) else data if isinstance(data, list) else ()
-    return [s for v in list(values)[:32] for s in _strings(v, depth + 1)]
-
-
 def read_target(reply: Any, objects: Sequence[Any]) -> tuple[str | None, str]:
     """The object a `target_prompt` reply names: (name, "") or (None, reason), 'none' included."""
-    text = _text(reply)
+    text = clip(reply)
     data = load_json(text)
     said: Any = None
     if data is not None:
@@ -490,7 +219,7 @@ def read_target(reply: Any, objects: Sequence[Any]) -> tuple[str | None, str]:
 
 def read_new_task(reply: Any, objects: Sequence[Any]) -> NewTask:
     """The new-task prompt's answer: instruction, actions, do_action (the first action when it is missing)."""
-    text = _text(reply)
+    text = clip(reply)
     instruction = read_text(text, "instruction") if load_json(text) is not None else None
     actions = read_actions(text, objects)
     problems = list(actions.problems)
@@ -500,22 +229,3 @@ def read_new_task(reply: Any, objects: Sequence[Any]) -> NewTask:
         do_action = actions.primitives[0]
         problems.append("no usable do_action: the first action is taken")
     return NewTask(instruction, actions.primitives, do_action, tuple(problems))
-
-
-def json_complete(text: str) -> bool:
-    """Has the first JSON object or list in `text` been closed? (Generation stops there: a model that has
-    finished its JSON has nothing more to say that the reader wants.) Quotes are tracked, so braces inside
-    strings do not count."""
-    depth, in_string, escaped, opened = 0, False, False, False
-    for ch in text[:MAX_CHARS]:
-        if in_string:
-            escaped, in_string = (False, True) if escaped else (ch == "\\", ch != '"')
-        elif ch == '"':
-            in_string = True
-        elif ch in "{[":
-            depth, opened = depth + 1, True
-        elif ch in "}]" and opened:
-            depth -= 1
-            if depth == 0:
-                return True
-    return False

@@ -1,0 +1,80 @@
+"""A training checkpoint as evaluation sees it: what it was trained on, and a factory that builds its policy in
+every worker process.
+"""
+from __future__ import annotations
+
+import functools
+import hashlib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+from pivot_r.evaluation.episodes import TrainingData, training_data
+
+
+# ---------------------------------------------------------------------------------------- checkpoints
+@dataclass(frozen=True)
+class CheckpointFacts:
+    path: Path
+    sha256: str
+    model: str
+    control_hz: float
+    dataset_path: str
+    dataset_content_id: str
+
+
+def read_checkpoint(path) -> CheckpointFacts:
+    """The facts evaluation needs from a training checkpoint (contracts: `pivot_r.training.train`'s last.pt)."""
+    import torch
+
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"--ckpt {path}: no such file (train one with `python -m pivot_r.train`)")
+    ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    missing = [k for k in ("model", "control_hz", "dataset") if k not in ckpt]
+    dataset = ckpt.get("dataset") or {}
+    missing += [f"dataset.{k}" for k in ("path", "content_id") if k not in dataset]
+    if missing:
+        raise ValueError(f"--ckpt {path} is not a pivot_r training checkpoint: it lacks {', '.join(missing)}")
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return CheckpointFacts(path, digest.hexdigest(), str(ckpt["model"]), float(ckpt["control_hz"]),
+                           str(dataset["path"]), str(dataset["content_id"]))
+
+
+def load_policy_runner(path: str):
+    """The trained policy of a checkpoint (a picklable factory for the workers: partial(load_policy_runner, p))."""
+    try:
+        from pivot_r.evaluation.policy import PolicyRunner
+    except ImportError as e:
+        raise RuntimeError("pivot_r.evaluation.policy.PolicyRunner is needed to evaluate a checkpoint and cannot be "
+                           f"imported: {e}") from e
+    return PolicyRunner.from_checkpoint(path, device="cpu")
+
+
+def checkpoint_policy(ckpt, dataset=None) -> tuple[Callable, dict, TrainingData]:
+    """A checkpoint's policy factory, evaluate()'s keywords for it (its id and name, its training dataset, its
+    control rate, the dataset's image size) and that dataset's seeds. `dataset` overrides the path the
+    checkpoint names (a moved file); its content must still be the one trained on."""
+    facts = read_checkpoint(ckpt)
+    dataset = Path(dataset or facts.dataset_path)
+    if not dataset.exists():
+        raise ValueError(f"the checkpoint's training dataset {dataset} is missing, so the evaluation seeds cannot be "
+                         "checked against it; restore it or name where it is now (--dataset)")
+    data = training_data(dataset, facts.dataset_content_id)
+    kwargs = {"policy_id": f"checkpoint:{facts.sha256}", "policy_name": facts.model, "dataset": data.path,
+              "dataset_content_id": facts.dataset_content_id, "control_hz": facts.control_hz,
+              "image_size": data.image_size}
+    return functools.partial(load_policy_runner, str(facts.path)), kwargs, data
+
+
+def describe_factory(factory: Callable) -> str:
+    """A stable name for a policy factory, for the log header when no checkpoint digest names it."""
+    if isinstance(factory, functools.partial):
+        args = ", ".join([repr(a) for a in factory.args] + [f"{k}={v!r}" for k, v in factory.keywords.items()])
+        return f"{describe_factory(factory.func)}({args})"
+    module = getattr(factory, "__module__", None) or type(factory).__module__
+    name = getattr(factory, "__qualname__", None) or type(factory).__qualname__
+    return f"{module}.{name}"

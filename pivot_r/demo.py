@@ -21,6 +21,7 @@ import time
 
 import torch
 
+from pivot_r.core.io import write_json
 from pivot_r.core import config
 from pivot_r.training import train
 from pivot_r.dataset.collect import collect, format_summary
@@ -81,7 +82,7 @@ def main() -> int:
         evaluate_checkpoint(ckpts[name], runs[name], levels=LEVELS, episodes=episodes, parser="oracle",
                             workers=workers, replays=True, progress=not smoke)
     table = main_table(runs, preset, "python -m pivot_r.demo")
-    (work / "main_table.json").write_text(json.dumps(table, indent=1) + "\n")
+    write_json((work / "main_table.json"), table, indent=1)
     print(f"\nsuccess (%), {preset} preset, {steps} training steps, parser {table['parser']} (privileged: the "
           "simulator's primitive)")
     print(main_frame(table).round(2).to_string())

@@ -44,13 +44,13 @@ from __future__ import annotations
 
 import argparse
 import math
-import shlex
 import signal
 import sys
 from importlib import import_module
 from pathlib import Path
 from typing import Callable
 
+from pivot_r.core.command import recorded_command
 from pivot_r.core.config import smoke_or
 from pivot_r.core.workpool import PoolError
 from pivot_r.evaluation.checkpoints import checkpoint_policy
@@ -149,7 +149,7 @@ def main(argv=None) -> int:
     p = _arg_parser()
     args = p.parse_args(argv)
     skills = list(SKILLS) if args.skills == ["all"] else args.skills
-    command = "python -m pivot_r.evaluate " + shlex.join(sys.argv[1:] if argv is None else [str(a) for a in argv])
+    command = recorded_command("pivot_r.evaluate", argv)
     try:
         if Path(args.out).exists() and not Path(args.out).is_dir():
             raise ValueError(f"--out {args.out} is a file; name a folder")

@@ -28,6 +28,7 @@ import sys
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 
+from pivot_r.core.command import recorded_command
 from pivot_r.core.io import write_json
 from pivot_r.core.config import DATA_DIR, RESULTS_DIR
 from pivot_r.dataset.waypoints import POLICIES
@@ -295,7 +296,7 @@ def main(argv=None) -> int:
                         encoder=args.encoder)
     except ValueError as e:
         p.error(str(e))
-    command = "python -m pivot_r.pipeline " + " ".join(sys.argv[1:] if argv is None else argv)
+    command = recorded_command("pivot_r.pipeline", argv)
     plan = commands(cfg)
     for stage in STAGES:
         if stage not in args.stages:

@@ -14,6 +14,7 @@ import string
 import numpy as np
 import pytest
 
+from pivot_r.sim import expressions
 from pivot_r.sim import instructions as I
 from pivot_r.sim import objects as O
 from pivot_r.sim.skills import DOOR_SKILLS, LEVELS, SKILLS
@@ -362,7 +363,7 @@ def check_claim(e, t, objs, level, anchor_cache):
             d = {i: np.linalg.norm(xy(o) - pa) for i, o in enumerate(objs) if i != a}
             assert all(d[t] < d[i] for i in d if i != t), e.text
         else:
-            u = np.array(SIDES[I._REL_SIDE[rel]])
+            u = np.array(SIDES[expressions._REL_SIDE[rel]])
 
             def in_cone(i):
                 dd = xy(objs[i]) - pa

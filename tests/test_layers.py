@@ -18,13 +18,16 @@ PACKAGE = Path(__file__).resolve().parent.parent / "pivot_r"
 # lowest first; a layer may import any layer before it
 LAYERS = ("core", "sim", "expert", "dataset", "encoders", "inputs", "models", "vlm", "training", "evaluation")
 TOP = ("experiments", "viz", "bench")  # above every layer (and one another: plots read evaluation logs)
-# A leaf below every layer: the MeshCat viewer imports nothing of the package, and evaluation writes replays with it.
-LEAVES = {"pivot_r.viz.meshcat_viewer"}
+# Modules that rank with a lower layer than their folder's: the MeshCat viewer imports only core (evaluation writes
+# replays with it), so it ranks with core.
+RANKED_WITH = {"pivot_r.viz.meshcat_viewer": "core"}
 
 
 def rank(module: str) -> int:
     parts = module.split(".")
-    if module in LEAVES or len(parts) == 1:  # `pivot_r` itself only picks the GL backend and registers the env
+    if module in RANKED_WITH:
+        return LAYERS.index(RANKED_WITH[module])
+    if len(parts) == 1:  # `pivot_r` itself only picks the GL backend and registers the env
         return -1
     return LAYERS.index(parts[1]) if parts[1] in LAYERS else len(LAYERS)  # TOP folders and CLI modules
 

@@ -18,13 +18,14 @@ RT-1 21 ms, BC-Z 12 ms).
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
 import time
 from pathlib import Path
 
 import torch
 
+from pivot_r.core.io import write_json
+from pivot_r.core.command import recorded_command
 from pivot_r.core import config
 from pivot_r.core.provenance import cpu_description
 from pivot_r.encoders.frames import OBJECTS
@@ -169,7 +170,7 @@ def main(argv=None) -> int:
     summary = ratios(results) if set(results) == {"cpu", "paper"} else {}
     for k, v in summary.items():
         print(f"  ratio {k:<42} {v:8.2f}")
-    doc = {"command": "python -m pivot_r.bench model" + (f" --threads {args.threads}" if args.threads else "")
+    doc = {"command": recorded_command("pivot_r.bench", ["model", *(["--threads", args.threads] if args.threads else [])])
                       + (f" --precision {args.precision}" if args.precision != "auto" else ""),
            "machine": f"{cpu_description()}, torch {torch.__version__}, {torch.get_num_threads()} threads",
            "training_precision": precision,
@@ -177,7 +178,7 @@ def main(argv=None) -> int:
            "paper_rtx4090_ms_per_step": PAPER_MS}
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(_rounded(doc), indent=2) + "\n")
+    write_json(out, _rounded(doc), indent=2)
     print(f"wrote {out}")
     return 0
 

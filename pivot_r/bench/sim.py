@@ -5,7 +5,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import tempfile
 import time
@@ -13,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
+from pivot_r.core.io import write_json
 from pivot_r.core import config
 from pivot_r.core.provenance import cpu_description
 
@@ -76,6 +76,6 @@ def main(argv=None) -> int:
     print(f"demos/min, 2 workers                            : {two['demos_per_minute']:8.1f}   (x{result['worker_speedup']})")
     print(f"mean demo length {one['mean_length']} steps; {result['machine']}")
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps(result, indent=2) + "\n")
+    write_json(Path(args.out), result, indent=2)
     print(f"wrote {args.out}")
     return 0

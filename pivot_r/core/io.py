@@ -11,13 +11,21 @@ import tempfile
 from pathlib import Path
 
 
+def _umask() -> int:
+    mask = os.umask(0)  # the only way to read it is to set it, so put it straight back
+    os.umask(mask)
+    return mask
+
+
 def write_text(path, text: str) -> Path:
+    """Write `text` (UTF-8) to `path` whole or not at all; the parent folder is created if missing."""
     path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
-        with os.fdopen(fd, "w") as f:
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
             f.write(text)
-        os.chmod(tmp, 0o644)  # mkstemp makes 0600 files; results are meant to be read by anyone
+        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes owner-only files; results are meant to be read by anyone
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
@@ -30,17 +38,18 @@ def write_json(path, payload, indent: int = 1) -> Path:
 
 
 def save_torch(obj, path) -> Path:
-    """torch.save, atomically. The temporary name is fixed (not random) because torch names the archive inside
-    the file after the file: the same object then gives the same bytes whenever it is saved, which matters where
-    a file's hash is its identity (SimCLIP checkpoints). One writer per path, which every caller here is."""
+    """torch.save, atomically. torch names the archive inside the file after the file, so the temporary file keeps
+    one fixed name (the same object then gives the same bytes whenever it is saved, which matters where a file's
+    hash is its identity: SimCLIP checkpoints); it lives in a folder of its own, so two writers never collide."""
     import torch
 
     path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp")
+    folder = Path(tempfile.mkdtemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp"))
+    tmp = folder / f".{path.name}.tmp"
     try:
         torch.save(obj, tmp)
         os.replace(tmp, path)
-    except BaseException:
+    finally:
         tmp.unlink(missing_ok=True)
-        raise
+        folder.rmdir()
     return path

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import argparse
 import fcntl
-import json
 import math
 import os
 import re
@@ -32,6 +31,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from pivot_r.core.io import write_json
 from pivot_r.sim.skills import LEVELS, SKILLS, check_level, check_skill
 from pivot_r.sim.tasks import get_variation
 from pivot_r.core.workpool import OrderedPool, PoolError, say as _say
@@ -468,7 +468,7 @@ def main(argv=None) -> int:
         raise
     if args.summary_json:
         Path(args.summary_json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.summary_json).write_text(json.dumps(summary, indent=2) + "\n")
+        write_json(Path(args.summary_json), summary, indent=2)
     if not summary["written"]:
         print(f"collect: every one of the {summary['attempted']} episode(s) failed: nothing was written to "
               f"{args.out}", file=sys.stderr)

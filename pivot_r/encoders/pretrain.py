@@ -37,6 +37,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from pivot_r.core.command import recorded_command
 from pivot_r.core.io import save_torch
 from pivot_r.core.provenance import cpu_has_native_bf16
 from pivot_r.core.config import DATA_DIR, smoke_or
@@ -409,7 +410,7 @@ def main(argv=None) -> int:
         torch.set_num_threads(args.threads)
     if not args.resume:
         log_path(out).unlink(missing_ok=True)
-    result = pretrain(cfg, out, args.resume, args.bank, command="python -m pivot_r.encoders.pretrain " + " ".join(argv),
+    result = pretrain(cfg, out, args.resume, args.bank, command=recorded_command("pivot_r.encoders.pretrain", argv),
                       session_s=None if args.session_minutes is None else 60 * args.session_minutes,
                       bank_workers=args.bank_workers)
     print(f"SimCLIP: {result['steps']} steps in {result['train_seconds'] / 60:.1f} min on {result['train_frames']} frames; "

@@ -26,14 +26,14 @@ same scenes with the training templates, to tell what the held-out wording chang
 from __future__ import annotations
 
 import argparse
-import json
-import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
 import numpy as np
 
+from pivot_r.core.io import write_json
+from pivot_r.core.command import recorded_command
 from pivot_r.evaluation.checkpoints import checkpoint_policy
 from pivot_r.evaluation.episodes import DEFAULT_SEED, PHRASING, make_episode_jobs
 from pivot_r.expert.policy import ExpertPolicy
@@ -163,9 +163,9 @@ def main(argv=None) -> int:
     print(format_summary(summary))
     if args.out:
         args.out.parent.mkdir(parents=True, exist_ok=True)
-        command = "python -m pivot_r.experiments.agreement " + " ".join(sys.argv[1:] if argv is None else argv)
-        args.out.write_text(json.dumps({"command": command,
-                                        "summary": summary, "episodes": records}) + "\n")
+        command = recorded_command("pivot_r.experiments.agreement", argv)
+        write_json(args.out, {"command": command,
+                                        "summary": summary, "episodes": records})
     return 0
 
 

@@ -19,7 +19,6 @@ hang inside the HDF5 library is counted (as raw_exception) rather than ending th
 from __future__ import annotations
 
 import argparse
-import json
 import multiprocessing as mp
 import os
 import shutil
@@ -33,6 +32,8 @@ import h5py
 import numpy as np
 import torch
 
+from pivot_r.core.io import write_json
+from pivot_r.core.command import recorded_command
 from pivot_r.dataset import hdf5 as data
 from pivot_r.dataset import format as dataset_format
 from pivot_r.dataset.frame_source import HDF5Frames
@@ -321,10 +322,10 @@ def main(argv=None) -> int:
         pristine, replacement = build_inputs(Path(tmp))
         report = run_campaign(pristine, replacement, Path(tmp), flips=args.flips, zero_blocks=args.zero_blocks,
                               truncations=args.truncations, seed=args.seed)
-    report["command"] = " ".join(["python -m pivot_r.experiments.corruption", *argv])
+    report["command"] = recorded_command("pivot_r.experiments.corruption", argv)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(report, indent=2) + "\n")
+    write_json(out, report, indent=2)
     print(format_table(report))
     for failure in report["failures"]:
         print(f"{failure['outcome']}: {failure['attack']} ({failure['trial']}): {failure['message']}")

@@ -20,7 +20,6 @@ read-out of one frame is precise enough to grasp by.
 from __future__ import annotations
 
 import argparse
-import json
 import subprocess
 import sys
 import time
@@ -29,6 +28,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from pivot_r.core.io import write_json
+from pivot_r.core.command import recorded_command
 from pivot_r.core.config import RESULTS_DIR, ROOT, smoke_or
 from pivot_r.sim.progress import AT_GRASP_M
 from pivot_r.encoders import frames as fb
@@ -195,12 +196,12 @@ def main(argv=None) -> int:
               f"{np.median([o['train_median_cm'] for o in details[spec]['objects'].values()]):.2f} cm; within the "
               f"grasp's {100 * AT_GRASP_M:.1f} cm: {100 * details[spec]['within_grasp_tolerance']:.0f} % of frames)",
               flush=True)
-    command = "python -m pivot_r.experiments.encoder_probe " + " ".join(argv)
+    command = recorded_command("pivot_r.experiments.encoder_probe", argv)
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps({"command": command, "default": args.default, "encoders": results}, indent=1) + "\n")
+    write_json(out, {"command": command, "default": args.default, "encoders": results}, indent=1)
     detail_file = out.with_name(out.stem + "_details.json")
-    detail_file.write_text(json.dumps({"command": command, "banks": {k: str(b.path) for k, b in banks.items()},
-                                       "encoders": details}, indent=1) + "\n")
+    write_json(detail_file, {"command": command, "banks": {k: str(b.path) for k, b in banks.items()},
+                                       "encoders": details}, indent=1)
     print(f"-> {out} and {detail_file}")
     return 0
 

@@ -21,13 +21,14 @@ Results go to data/results/encoder_variations.json.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
 import numpy as np
 import torch
 
+from pivot_r.core.io import write_json
+from pivot_r.core.command import recorded_command
 from pivot_r.inputs import perceived as localiser
 from pivot_r.core.config import RESULTS_DIR, smoke_or
 from pivot_r.sim.progress import AT_GRASP_M
@@ -112,10 +113,10 @@ def main(argv=None) -> int:
               f"{r['target_cm']:6.2f} cm, gripper {r['gripper_cm']:6.2f} cm   ({r['frames']} frames)", flush=True)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps({"command": "python -m pivot_r.experiments.encoder_variations " + " ".join(argv),
+    write_json(out, {"command": recorded_command("pivot_r.experiments.encoder_variations", argv),
                                "encoder": args.encoder, "checkpoint": encoder.checkpoint,
                                "train_bank": str(train.path), "train_frames": len(train),
-                               "variations": results}, indent=1) + "\n")
+                               "variations": results}, indent=1)
     print(f"-> {out}")
     return 0
 

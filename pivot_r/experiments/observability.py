@@ -16,13 +16,14 @@ from __future__ import annotations
 
 import argparse
 import colorsys
-import json
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
+from pivot_r.core.io import write_json
+from pivot_r.core.command import recorded_command
 from pivot_r.sim import objects as objs
 from pivot_r.sim.segmentation import Segmenter, object_geoms
 
@@ -191,11 +192,11 @@ def main(argv=None) -> int:
     light = measure_light(env)
     occlusion = measure_occlusion(env, SKILLS, args.episodes)
     env.close()
-    result = {"command": "python -m pivot_r.experiments.observability " + " ".join(argv or sys.argv[1:]),
+    result = {"command": recorded_command("pivot_r.experiments.observability", argv),
               "image_size": args.image_size, "colours": colours, "light": light, "occlusion": occlusion,
               "seconds": round(time.time() - t0, 1)}
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps(result, indent=1) + "\n")
+    write_json(Path(args.out), result, indent=1)
     for name, c in colours.items():
         words = sorted({r["word"] for r in c["renders"]})
         print(f"{name:13s} {c['colour']:7s} rendered as {','.join(words):16s} {c['agree']}/{c['n']}")

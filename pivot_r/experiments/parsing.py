@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -25,6 +24,7 @@ from pathlib import Path
 import numpy as np
 from tqdm.auto import tqdm
 
+from pivot_r.core.command import recorded_command
 from pivot_r.core.io import write_json
 from pivot_r.dataset.collect import episode_seed
 from pivot_r.core.config import RESULTS_DIR, smoke_or
@@ -170,7 +170,7 @@ def main(argv=None) -> int:
                           args.control_hz)
     kwargs = {"model_dir": args.model_dir} if args.model_dir else {}
     entry = measure(args.parser, cfg, **kwargs)
-    entry["command"] = "python -m pivot_r.parse " + " ".join(sys.argv[1:] if argv is None else argv)
+    entry["command"] = recorded_command("pivot_r.parse", argv)
     old.setdefault("parsers", {})[args.parser] = entry
     out.parent.mkdir(parents=True, exist_ok=True)
     write_json(out, old)

@@ -7,11 +7,11 @@ the expert's own label. Writes `data/results/progress_agreement.json`.
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 import numpy as np
 
+from pivot_r.core.command import recorded_command
 from pivot_r.core.config import RESULTS_DIR
 from pivot_r.core.io import write_json
 from pivot_r.dataset.collect import episode_seed
@@ -62,7 +62,7 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     if args.episodes < 1 or Path(args.out).is_dir():
         p.error("--episodes must be >= 1 and --out must name a file")
-    result = {"command": "python -m pivot_r.experiments.progress_agreement " + " ".join(sys.argv[1:] if argv is None else argv)}
+    result = {"command": recorded_command("pivot_r.experiments.progress_agreement", argv)}
     for hz in args.control_hz:
         env = MiniWaveEnv(render_obs=False, control_hz=hz)
         rows = agreement(env, skills.SKILLS, episodes=args.episodes)

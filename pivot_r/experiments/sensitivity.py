@@ -31,9 +31,10 @@ static conditions are the real samples, so they must score the same.
 """
 from __future__ import annotations
 
+from pivot_r.core.io import write_json
+from pivot_r.core.command import recorded_command
+
 import argparse
-import json
-import sys
 from pathlib import Path
 
 import torch
@@ -161,9 +162,9 @@ def main(argv=None) -> int:
         p.error(str(e))
     print(format_table(result))
     if args.out:
-        command = "python -m pivot_r.experiments.sensitivity " + " ".join(sys.argv[1:] if argv is None else argv)
+        command = recorded_command("pivot_r.experiments.sensitivity", argv)
         args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(json.dumps({"command": command, "conditions": result}, indent=1) + "\n")
+        write_json(args.out, {"command": command, "conditions": result}, indent=1)
     return 0
 
 

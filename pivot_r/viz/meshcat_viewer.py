@@ -22,11 +22,8 @@ from __future__ import annotations
 
 import base64
 import json
-import os
-import tempfile
-from pathlib import Path
-
 import warnings
+from pathlib import Path
 
 import mujoco
 import numpy as np
@@ -38,6 +35,8 @@ with warnings.catch_warnings():
     import meshcat
 import meshcat.geometry as mg
 from meshcat.animation import Animation
+
+from pivot_r.core.io import write_text
 
 PARKED_X = -1.5  # a body whose world x is below this is parked off-stage (MiniWave parks at x = -3)
 DEFAULT_CAMERA_TARGET = (0.45, 0.0, 0.1)  # the table centre, where the work happens
@@ -209,12 +208,6 @@ def _pose(xpos, xmat) -> np.ndarray:
     pose[:3, :3] = np.asarray(xmat).reshape(3, 3)
     pose[:3, 3] = xpos
     return pose
-
-
-def _umask() -> int:
-    mask = os.umask(0)  # the only way to read it is to set it, so put it straight back
-    os.umask(mask)
-    return mask
 
 
 def check_fps(fps) -> float:
@@ -400,19 +393,7 @@ class MeshcatViewer:
         (meshcat's own export decodes them with fetch(), whose promises need not resolve in order).
         Written to a temporary file first and renamed, so a reader never sees half a file.
         """
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        html = scene_html(self._recorder.ordered())
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-        try:
-            with os.fdopen(fd, "w", encoding="utf-8") as f:
-                f.write(html)
-            os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes it owner-only; a report should be readable
-            os.replace(tmp, path)
-        except BaseException:
-            os.unlink(tmp)
-            raise
-        return path
+        return write_text(path, scene_html(self._recorder.ordered()))
 
     def jupyter_cell(self, height: int = 400):
         """A live view for a notebook (the last expression of a cell); starts meshcat's server if needed."""

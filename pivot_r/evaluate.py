@@ -7,7 +7,7 @@
 What one run does
 -----------------
 * Episodes: each level gets --episodes of them, the skills spread evenly over them (episode k of a level
-  is skill k mod len(skills)). Every episode's seed comes from `pivot_r.dataset.collect.episode_seed(--seed, level,
+  is skill k mod len(skills)). Every episode's seed comes from `pivot_r.sim.seeds.episode_seed(--seed, level,
   skill, j)`, j counting that skill's episodes in the level, so a seed depends only on what the episode is.
   Instructions use the held-out "test" phrasings (`--phrasing train` plays the training templates instead, to
   tell a policy's motor skill from its language generalisation; such a run cannot go into a table). A run

@@ -28,13 +28,12 @@ import sys
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 
+from pivot_r.core.names import MODEL_NAMES, VARIATION_NAMES
 from pivot_r.core.command import recorded_command
 from pivot_r.core.io import write_json
 from pivot_r.core.config import DATA_DIR, RESULTS_DIR
 from pivot_r.dataset.waypoints import POLICIES
 
-MODELS = ("pivot_r", "rt1", "bcz", "gr1")
-VARIATIONS = ("seen", "unseen_table", "changing_light", "more_distractors")
 STAGES = ("collect", "pretrain", "probe", "train", "evaluate", "tables")
 # RunConfig fields that do not change a run's results (where files go, how many processes, what is evaluated)
 NOT_RESULTS = ("name", "dataset", "python", "workers", "train_procs", "models", "variations")
@@ -68,8 +67,8 @@ class RunConfig:
     train_seed: int = 0
     workers: int = 2                  # evaluation processes, and torch threads of the training process
     train_procs: int = 1              # > 1: train under torchrun with that many processes (see README, Speed)
-    models: tuple[str, ...] = MODELS
-    variations: tuple[str, ...] = VARIATIONS
+    models: tuple[str, ...] = MODEL_NAMES
+    variations: tuple[str, ...] = VARIATION_NAMES
     python: list[str] = field(default_factory=lambda: [sys.executable])
     # a variant of the main run (an ablation) has a name of its own: its checkpoints and evaluations go to
     # folders of that name, and its table to data/results/ablation_<name>.json beside the main run's
@@ -82,8 +81,8 @@ class RunConfig:
             self.dataset = DATA_DIR / (f"miniwave-{self.name}.hdf5" if self.name else "miniwave.hdf5")
         for kv in self.model_overrides:
             owner, _ = split_setting(kv)
-            if owner and owner not in MODELS:
-                raise ValueError(f"--set {kv}: {owner!r} is not a model; one of: {', '.join(MODELS)}")
+            if owner and owner not in MODEL_NAMES:
+                raise ValueError(f"--set {kv}: {owner!r} is not a model; one of: {', '.join(MODEL_NAMES)}")
 
     def overrides_for(self, model: str) -> list[str]:
         """The train --set KEY=VALUE settings of one model: those for every model, then its own."""
@@ -257,7 +256,7 @@ def main(argv=None) -> int:
                         "MODEL:KEY=VALUE for one model's, e.g. gr1:perceived_target=false")
     p.add_argument("--waypoints", default=d.waypoints or None, choices=POLICIES,
                    help="every model's waypoint policy (train --waypoints); default each model's own")
-    p.add_argument("--variations", nargs="+", default=list(d.variations), choices=VARIATIONS,
+    p.add_argument("--variations", nargs="+", default=list(d.variations), choices=VARIATION_NAMES,
                    help="evaluation conditions (seen: the main table; the rest: the generalisation table)")
     p.add_argument("--parser", default=d.parser, choices=["oracle", "grounded"])
     p.add_argument("--encoder", default=d.encoder,
@@ -267,7 +266,7 @@ def main(argv=None) -> int:
     p.add_argument("--eval-episodes", type=int, default=d.eval_episodes)
     p.add_argument("--train-seed", type=int, default=d.train_seed,
                    help="every model's training seed (weights, data order, dropout); give each seed its own --name")
-    p.add_argument("--models", nargs="+", default=list(d.models), choices=MODELS)
+    p.add_argument("--models", nargs="+", default=list(d.models), choices=MODEL_NAMES)
     p.add_argument("--train-procs", type=int, default=d.train_procs,
                    help="training processes; > 1 runs torchrun (default 1 process with a thread per core)")
     p.add_argument("--stages", nargs="+", default=list(STAGES), choices=STAGES)
@@ -291,7 +290,7 @@ def main(argv=None) -> int:
                         pretrain_steps=args.pretrain_steps, eval_episodes=args.eval_episodes,
                         models=tuple(args.models), train_procs=args.train_procs, noise=args.noise,
                         noise_kind=args.noise_kind, train_seed=args.train_seed,
-                        variations=tuple(v for v in VARIATIONS if v in args.variations), name=args.name,
+                        variations=tuple(v for v in VARIATION_NAMES if v in args.variations), name=args.name,
                         model_overrides=tuple(args.model_overrides), waypoints=args.waypoints or "",
                         encoder=args.encoder)
     except ValueError as e:

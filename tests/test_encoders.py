@@ -46,7 +46,7 @@ def test_simclip_config_is_registered_with_open_clip():
     assert {"SimCLIP", "SimCLIP-L6"} <= set(open_clip.list_models())
     model = open_clip.create_model("SimCLIP", pretrained=None)
     assert model.visual.grid_size == (7, 7)            # 49 patch tokens, as ViT-B/32 at 224 px
-    assert model.visual.pool_type == "avg"             # mean-pooled embedding (DESIGN §4)
+    assert model.visual.pool_type == "avg"             # mean-pooled embedding (docs/design.md §4)
 
 
 def test_simclip_random_shapes_frozen_and_seeded(simclip_random):

@@ -17,7 +17,8 @@ from pathlib import Path
 import pytest
 
 from pivot_r.core import workpool
-from pivot_r.dataset.collect import OutputLock, episode_seed
+from pivot_r.dataset.collect import OutputLock
+from pivot_r.sim.seeds import episode_seed
 from pivot_r.evaluate import main
 from pivot_r.evaluation.episodes import EvalConfig, make_episode_jobs, training_data
 from pivot_r.evaluation.evaluate import evaluate

@@ -14,7 +14,7 @@ def test_dry_run_lists_every_resumable_stage(capsys):
     evaluate = [line for line in lines if line.startswith("[pipeline] evaluate:")]
     assert len(train) == 2 and all("--resume" in line and "--threads 2" in line for line in train)
     assert not any("torch.distributed.run" in line for line in train)
-    assert len(evaluate) == 2 * len(pipeline.VARIATIONS)
+    assert len(evaluate) == 2 * len(pipeline.VARIATION_NAMES)
     assert all("--parser oracle" in line and "--episodes 50" in line for line in evaluate)
     seen = [line for line in evaluate if "--variation seen" in line]
     assert all("--levels 1 2 3 4" in line for line in seen)
@@ -50,7 +50,7 @@ def test_every_main_table_run_comes_before_the_generalisation_runs(capsys):
     assert pipeline.main(["--dry-run"]) == 0
     evaluate = [line for line in capsys.readouterr().out.splitlines() if line.startswith("[pipeline] evaluate:")]
     seen = [i for i, line in enumerate(evaluate) if "--variation seen" in line]
-    assert seen == list(range(len(pipeline.MODELS)))
+    assert seen == list(range(len(pipeline.MODEL_NAMES)))
 
 
 def _summary(variation, levels, success):
@@ -111,7 +111,7 @@ def test_a_variant_evaluating_seen_only_runs_no_generalisation_and_says_where_it
     assert pipeline.main(["--dry-run", "--name", "x", "--noise", "0.1", "--variations", "seen"]) == 0
     lines = capsys.readouterr().out.splitlines()
     evaluate = [line for line in lines if line.startswith("[pipeline] evaluate:")]
-    assert len(evaluate) == len(pipeline.MODELS) and all("--variation seen" in line for line in evaluate)
+    assert len(evaluate) == len(pipeline.MODEL_NAMES) and all("--variation seen" in line for line in evaluate)
     assert all("cpu-x" in line for line in evaluate) and lines[-1].endswith("ablation_x.json")
     with pytest.raises(SystemExit):
         pipeline.main(["--dry-run", "--variations", "unseen_table"])  # the main table needs seen
@@ -142,7 +142,7 @@ def test_a_variant_can_change_the_preset_of_every_model(capsys):
     assert pipeline.main(["--dry-run", "--name", "kp", "--dataset", "data/miniwave.hdf5",
                           "--set", "state_frame_channels=42", "--set", "label_sigma=0.02"]) == 0
     train = [line for line in capsys.readouterr().out.splitlines() if line.startswith("[pipeline] train:")]
-    assert len(train) == len(pipeline.MODELS)
+    assert len(train) == len(pipeline.MODEL_NAMES)
     assert all(line.endswith("--set state_frame_channels=42 --set label_sigma=0.02") for line in train)
     from pathlib import Path
     assert all(f"--dataset {Path('data/miniwave.hdf5').resolve()} " in line for line in train)  # made absolute

@@ -488,3 +488,21 @@ def test_repeat_frame_gives_each_models_spread_over_training_runs():
     plt.close(fig)
     with pytest.raises(ValueError, match="no repeats"):
         vt.repeat_frame({})
+
+
+def test_quiet_progress_switches_bars_off_inside_only(capsys):
+    from tqdm import std
+    from tqdm.auto import tqdm
+
+    saved = std.tqdm.__dict__["__init__"]
+    with vt.quiet_progress():
+        bar = tqdm(total=3, disable=False, desc="inside")   # even a bar asked to show, as train.py's is
+        bar.set_postfix(loss="1.0")                            # a refresh that ignores mininterval
+        bar.update(3)
+        bar.close()
+    assert "inside" not in capsys.readouterr().err
+    assert std.tqdm.__dict__["__init__"] is saved           # tqdm as it was afterwards
+    bar = tqdm(total=1, desc="outside")
+    bar.update(1)
+    bar.close()
+    assert "outside" in capsys.readouterr().err

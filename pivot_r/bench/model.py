@@ -1,4 +1,4 @@
-"""Model throughput on this machine, for the `cpu` and `paper` presets (DESIGN §13):
+"""Model throughput on this machine, for the `cpu` and `paper` presets (docs/design.md §13):
 
     python -m pivot_r.bench model [--threads N] [--seconds S] [--out data/results/bench_model.json]
 

@@ -32,6 +32,7 @@ import numpy as np
 from tqdm import tqdm
 
 from pivot_r.core.io import write_json
+from pivot_r.sim.seeds import TRAINING_SEED_BASE, episode_seed
 from pivot_r.sim.skills import LEVELS, SKILLS, check_level, check_skill
 from pivot_r.sim.tasks import get_variation
 from pivot_r.core.workpool import OrderedPool, PoolError, say as _say
@@ -55,11 +56,6 @@ class Job:
 
     def __str__(self) -> str:  # how the worker pool names a job in its messages
         return self.describe()
-
-
-def episode_seed(base: int, level: int, skill: str, episode: int) -> int:
-    """A seed per episode that depends only on what the episode is, not on when or where it runs."""
-    return int(np.random.SeedSequence([base, level, SKILLS.index(skill), episode]).generate_state(1)[0])
 
 
 def make_jobs(levels, skills, episodes: int, seed: int, per_skill: dict[str, int] | None = None) -> list[Job]:
@@ -408,7 +404,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--episodes-per-task", type=int, default=10, help="episodes per (level, skill)")
     p.add_argument("--episodes-per-skill", nargs="+", default=[], metavar="SKILL=N",
                    help="more (or fewer) episodes per level for the skills named, e.g. pick=200")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=TRAINING_SEED_BASE)
     p.add_argument("--workers", type=int, default=1, help="worker processes (capped at the jobs and the cores)")
     p.add_argument("--out", required=True, help="the dataset file to write (.hdf5 or .h5)")
     p.add_argument("--image-size", type=int, default=224, help="policy image side, 16..1024 px")

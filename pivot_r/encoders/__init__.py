@@ -1,4 +1,4 @@
-"""Frozen encoders (DESIGN §4): images -> 49 patch tokens, texts -> token features and a mask.
+"""Frozen encoders (docs/design.md §4): images -> 49 patch tokens, texts -> token features and a mask.
 
     make_image_encoder("simclip")                         SimCLIP, data/checkpoints/simclip.pt (the offline default)
     make_image_encoder("simclip:/path/to/simclip.pt")     another SimCLIP checkpoint

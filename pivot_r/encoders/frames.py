@@ -99,7 +99,8 @@ def default_path(cfg: BankConfig, folder: str | Path | None = None) -> Path:
     return Path(folder or DATA_DIR / "frames") / name
 
 
-def episode_seed(cfg: BankConfig, episode: int) -> int:
+def bank_episode_seed(cfg: BankConfig, episode: int) -> int:
+    """A bank's episode seed: banks of different purposes or seeds never share an episode."""
     return int(np.random.SeedSequence([PURPOSES[cfg.purpose], cfg.seed, episode]).generate_state(1)[0])
 
 
@@ -222,7 +223,7 @@ def episode_frames(env, labeler: SceneLabeler, cfg: BankConfig, episode: int) ->
     """The labelled frames of one seeded episode, and what the episode was."""
     from pivot_r.sim.skills import SKILLS
 
-    seed = episode_seed(cfg, episode)
+    seed = bank_episode_seed(cfg, episode)
     rng = np.random.default_rng(seed)
     options = {"level": int(rng.integers(1, 5)), "skill": str(rng.choice(SKILLS)),
                "variation": str(rng.choice(VARIATIONS, p=np.asarray(cfg.variation_weights) / sum(cfg.variation_weights)))}

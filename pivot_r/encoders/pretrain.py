@@ -1,4 +1,4 @@
-"""Pretrain SimCLIP on MiniWave frames, with what the simulator knows as targets (DESIGN §4, issue 7).
+"""Pretrain SimCLIP on MiniWave frames, with what the simulator knows as targets (docs/design.md §4, issue 7).
 
     python -m pivot_r.encoders.pretrain --minutes 60 --out data/checkpoints/simclip.pt [--frames N] [--seed S] [--resume]
 
@@ -261,7 +261,7 @@ def pretrain(cfg: PretrainConfig, out: str | Path, resume: bool = False, bank_pa
         torch.set_rng_state(state["torch_rng"])
         step, elapsed, log = int(state["step"]), float(state["elapsed_s"]), list(state["log"])
     else:
-        with torch.no_grad():  # input statistics of the training frames (DESIGN §4: subtract the mean image)
+        with torch.no_grad():  # input statistics of the training frames (docs/design.md §4: subtract the mean image)
             mean = np.zeros((model.image_size, model.image_size, 3))
             for i in range(0, len(train_idx), 1024):
                 mean += bank.rgb[train_idx[i:i + 1024]].astype(np.float64).sum(axis=0)

@@ -1,9 +1,9 @@
-"""SimCLIP: a small open_clip model pretrained in this project on MiniWave frames (DESIGN §4).
+"""SimCLIP: a small open_clip model pretrained in this project on MiniWave frames (docs/design.md §4).
 
 Architecture: the open_clip configs in `model_configs/` ("SimCLIP": a 4-layer, width-256 ViT on 112-px
 input with 16-px patches, so 7 x 7 = 49 tokens like ViT-B/32 at 224 px, at about a twelfth of its cost;
 a 2-layer text tower), registered with open_clip so `open_clip.create_model("SimCLIP")` builds it.
-Two departures from CLIP, both measured to matter here (DESIGN §4): the image embedding is the mean of the
+Two departures from CLIP, both measured to matter here (docs/design.md §4): the image embedding is the mean of the
 patch tokens (not a class token), and the mean training image is subtracted from every input (MiniWave
 frames share most of their pixels; without it every image embedding started at cosine 0.998).
 

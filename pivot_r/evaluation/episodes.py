@@ -9,13 +9,13 @@ from pathlib import Path
 import numpy as np
 
 from pivot_r.core.config import smoke_or
-from pivot_r.dataset.collect import check_arguments, episode_seed, planned_seeds
+from pivot_r.dataset.collect import check_arguments, planned_seeds
+from pivot_r.sim.seeds import DEV_SEED_BASE, episode_seed
 from pivot_r.evaluation.log import LOG_FORMAT, EvaluationError
 from pivot_r.sim.skills import LEVELS, SKILLS
 
 PHRASING = "test"      # evaluation instructions: the held-out templates, not the training ones (tables need it)
-DEFAULT_SEED = 10_000  # the evaluation seed base; collection defaults to 0 (and overlaps are refused anyway)
-VARIATION_NAMES = ("seen", "unseen_table", "changing_light", "more_distractors")
+DEFAULT_SEED = DEV_SEED_BASE  # the evaluation seed base (collection's is TRAINING_SEED_BASE; overlaps are refused)
 
 
 # ---------------------------------------------------------------------------------------------- config

@@ -10,7 +10,8 @@ from typing import Mapping, Sequence
 import numpy as np
 
 from pivot_r.core.paired import has_outcomes, paired
-from pivot_r.evaluation.episodes import PHRASING, VARIATION_NAMES, EvalConfig
+from pivot_r.core.names import VARIATION_NAMES
+from pivot_r.evaluation.episodes import PHRASING, EvalConfig
 from pivot_r.evaluation.log import OUTCOME_KEYS
 from pivot_r.evaluation.runner import TIMING_KEYS
 

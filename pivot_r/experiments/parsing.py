@@ -26,7 +26,7 @@ from tqdm.auto import tqdm
 
 from pivot_r.core.command import recorded_command
 from pivot_r.core.io import write_json
-from pivot_r.dataset.collect import episode_seed
+from pivot_r.sim.seeds import episode_seed
 from pivot_r.core.config import RESULTS_DIR, smoke_or
 from pivot_r.sim import skills as skill_registry
 

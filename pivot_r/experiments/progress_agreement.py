@@ -14,7 +14,7 @@ import numpy as np
 from pivot_r.core.command import recorded_command
 from pivot_r.core.config import RESULTS_DIR
 from pivot_r.core.io import write_json
-from pivot_r.dataset.collect import episode_seed
+from pivot_r.sim.seeds import episode_seed
 from pivot_r.expert.demonstrator import Expert
 from pivot_r.sim import skills
 from pivot_r.sim.env import MiniWaveEnv

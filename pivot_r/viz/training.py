@@ -15,6 +15,7 @@ generalisation table), kept to be shown beside ours; nothing here measures them.
 """
 from __future__ import annotations
 
+import contextlib
 import json
 from pathlib import Path
 from typing import Callable, Mapping, Sequence
@@ -23,9 +24,11 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 
+from pivot_r.core.names import MODEL_NAMES, VARIATION_NAMES
+
 # ------------------------------------------------------------------------------------ the paper's numbers
 LEVEL_COLUMNS = ("level_1", "level_2", "level_3", "level_4")
-VARIATION_COLUMNS = ("seen", "unseen_table", "changing_light", "more_distractors")
+VARIATION_COLUMNS = VARIATION_NAMES
 # Success (%) per instruction level, their mean, and the time to execute one step (ms, RTX 4090): the paper's
 # main results table, for the models this project rebuilds and for Surfer, the best baseline there (our
 # gr1 is a GR-1 / Surfer-style model: a world model of the next frame).
@@ -77,6 +80,28 @@ def color(model: str, i: int = 0) -> str:
 
 
 # ------------------------------------------------------------------------------------------- training
+@contextlib.contextmanager
+def quiet_progress():
+    """Progress bars off for the calls inside, for a notebook: `python -m pivot_r.train` draws a tqdm bar and
+    refreshes it at every logged step, which a notebook keeps as hundreds of output lines. Inside this context
+    every tqdm bar is created disabled (what the run prints besides its bar, and its files, are unchanged); a
+    terminal run, outside it, keeps its live bar."""
+    from tqdm import std
+
+    saved = std.tqdm.__dict__["__init__"]   # restored as it was (tqdm wraps it to read TQDM_* variables)
+    original = std.tqdm.__init__
+
+    def init(self, *args, **kwargs):
+        kwargs["disable"] = True
+        original(self, *args, **kwargs)
+
+    std.tqdm.__init__ = init
+    try:
+        yield
+    finally:
+        std.tqdm.__init__ = saved
+
+
 def read_metrics(source) -> pd.DataFrame:
     """A run's metrics.csv (the run folder or the file) as numbers; empty cells (a training row has no
     validation loss, a baseline no scene loss) become NaN."""
@@ -126,7 +151,7 @@ def loss_curves(runs: Mapping[str, object], smooth: int = 1, panel: float = 2.7,
     chance = np.log(bins)
     for ax in act_axes:
         ax.axhline(chance, color="black", ls="--", lw=0.8, label=f"chance: ln {bins} = {chance:.2f}")
-        ax.legend(fontsize=7, loc="upper right")
+        ax.legend(fontsize=7, loc="best")
     act_axes[0].set_ylabel(f"L_act: cross-entropy over 7 x {bins} bins")
     scene.set_title("L_scene: MSE of the predicted tokens\nto the target frame's (log scale)", fontsize=9)
     scene.set_xlabel("training step")
@@ -258,7 +283,7 @@ def module_sizes(model) -> dict[str, int]:
     return {k: v for k, v in sizes.items() if v}
 
 
-def preset_sizes(presets: Mapping[str, object], models: Sequence[str] = ("pivot_r", "rt1", "bcz", "gr1")) -> pd.DataFrame:
+def preset_sizes(presets: Mapping[str, object], models: Sequence[str] = MODEL_NAMES) -> pd.DataFrame:
     """Trainable parameters (millions) of each model under each preset, at the preset's default token widths,
     with PIVOT-R's scene and action modules and the share of all weights that sit in attention layers."""
     from pivot_r.models import make_model
@@ -737,5 +762,5 @@ __all__ = ["PAPER_MAIN", "PAPER_GENERALIZATION", "LEVEL_COLUMNS", "VARIATION_COL
            "read_metrics", "loss_curves", "pretrain_curves", "probe_table", "probe_bars", "attention_parameters",
            "module_sizes", "preset_sizes", "main_frame", "generalization_frame", "paper_frame", "beside",
            "success_bars", "timing_frame", "per_skill_frame", "stopped_at", "failure_table", "read_episodes",
-           "frame_strip", "strip_steps", "replay_frames", "loss_summary", "pretrain_summary", "paired_frame", "ablation_frame",
+           "frame_strip", "strip_steps", "replay_frames", "loss_summary", "pretrain_summary", "quiet_progress", "paired_frame", "ablation_frame",
            "ABLATION_REFERENCES", "committed_evaluation", "parser_comparison", "sensitivity_frame", "approach_failures", "repeat_frame", "repeat_dots"]

@@ -1,4 +1,4 @@
-"""Primitive parsing, the paper's VLM stage (DESIGN §10): `make_parser(name)` returns a `PrimitiveParser`.
+"""Primitive parsing, the paper's VLM stage (docs/design.md §10): `make_parser(name)` returns a `PrimitiveParser`.
 
     oracle    privileged: the simulator's own current primitive (upper bound)
     grounded  instruction + object list (perfect perception) + robot state; MiniLM for meaning, rules for space

@@ -1,4 +1,4 @@
-"""The one interface every primitive parser implements (DESIGN §10, paper §3.3).
+"""The one interface every primitive parser implements (docs/design.md §10, paper §3.3).
 
 A parser is the slow, top layer of PIVOT-R: it reads the instruction and what the robot sees, decides which
 skill the instruction asks for and on which object (the *plan*, cached per episode), and says which primitive

@@ -1,4 +1,4 @@
-"""The `grounded` parser: the paper's VLM stage without a VLM and without privileged progress (DESIGN §10).
+"""The `grounded` parser: the paper's VLM stage without a VLM and without privileged progress (docs/design.md §10).
 
 Three steps, each from what a robot could know:
   1. *Read the instruction* (`reading.read`, on the noun phrases of `phrases.chunk`): the skill from verb and

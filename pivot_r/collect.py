@@ -1,4 +1,6 @@
-"""`python -m pivot_r.collect`: collect expert demonstrations into a checksummed HDF5 dataset. The code is `pivot_r.dataset.collect`."""
+"""`python -m pivot_r.collect`: collect expert demonstrations into a checksummed HDF5 dataset.
+
+The code is `pivot_r.dataset.collect`."""
 import sys
 
 from pivot_r.dataset.collect import main

@@ -1,4 +1,6 @@
-"""`python -m pivot_r.parse`: measure a primitive parser's accuracy (data/results/parsing.json). The code is `pivot_r.experiments.parsing`."""
+"""`python -m pivot_r.parse`: measure a primitive parser's accuracy (data/results/parsing.json).
+
+The code is `pivot_r.experiments.parsing`."""
 import sys
 
 from pivot_r.experiments.parsing import main

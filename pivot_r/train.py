@@ -1,4 +1,6 @@
-"""`python -m pivot_r.train`: train a policy (PIVOT-R or a baseline) on a dataset. The code is `pivot_r.training.train`."""
+"""`python -m pivot_r.train`: train a policy (PIVOT-R or a baseline) on a dataset.
+
+The code is `pivot_r.training.train`."""
 import sys
 
 from pivot_r.training.train import main

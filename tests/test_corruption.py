@@ -8,7 +8,7 @@ import h5py
 import pytest
 
 from pivot_r.experiments import corruption
-from pivot_r.dataset import hdf5 as data
+from pivot_r.dataset import format as dataset_format
 
 
 @pytest.fixture(scope="module")
@@ -44,7 +44,7 @@ def test_the_classifier_sees_silent_damage(inputs, tmp_path):
     shutil.copy(pristine, copy)
     with h5py.File(copy, "a") as f:
         f["data/demo_0/actions"][0, 0] = 0.123
-        data._sign_demo(f["data/demo_0"])
+        dataset_format._sign_demo(f["data/demo_0"])
     assert corruption.classify(lambda: corruption.full_read(copy), reference)[0] == "silently_wrong"
     assert corruption.classify(lambda: corruption.full_read(pristine), reference)[0] == "harmless"
 

@@ -30,13 +30,20 @@ def make_image_encoder(spec: str, device="cpu") -> ImageEncoder:
 
         return make_simclip_encoder(spec, rest or None, device)
     if kind == "openclip":
-        arch, _, where = rest.partition(":")
-        if not arch or not where:
-            raise ValueError(f"open_clip image encoders are named openclip:<arch>:<weights | tag | random>, not {spec!r}")
+        arch, where = _arch_and_weights(spec, rest,
+                                        "open_clip image encoders are named openclip:<arch>:<weights | tag | random>")
         from pivot_r.encoders.openclip import make_openclip_encoder
 
         return make_openclip_encoder(spec, arch, where, device)
     raise ValueError(f"unknown image encoder {spec!r}; choose one of: {', '.join(IMAGE_KINDS)}")
+
+
+def _arch_and_weights(spec: str, rest: str, form: str) -> tuple[str, str]:
+    """'<arch>:<weights>' of an open_clip spec, both required."""
+    arch, _, where = rest.partition(":")
+    if not arch or not where:
+        raise ValueError(f"{form}, not {spec!r}")
+    return arch, where
 
 
 def make_text_encoder(spec: str = "minilm", device="cpu") -> TextEncoder:
@@ -46,9 +53,7 @@ def make_text_encoder(spec: str = "minilm", device="cpu") -> TextEncoder:
         return MiniLMTextEncoder(spec, device=device)
     kind, _, rest = spec.partition(":") if isinstance(spec, str) else ("", "", "")
     if kind == "openclip-text":
-        arch, _, where = rest.partition(":")
-        if not arch or not where:
-            raise ValueError(f"CLIP text encoders are named openclip-text:<arch>:<weights | tag>, not {spec!r}")
+        arch, where = _arch_and_weights(spec, rest, "CLIP text encoders are named openclip-text:<arch>:<weights | tag>")
         from pivot_r.encoders.text import OpenCLIPTextEncoder
 
         return OpenCLIPTextEncoder(spec, arch, where, device)

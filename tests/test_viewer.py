@@ -18,6 +18,7 @@ import pytest
 
 import pivot_r  # noqa: F401  (sets MUJOCO_GL before mujoco is imported)
 from pivot_r.sim import scene
+from pivot_r.core import io
 from pivot_r.viz import meshcat_viewer as mv  # before meshcat: it silences meshcat's import warning
 from pivot_r.viz import MeshcatViewer, export_replay
 
@@ -162,7 +163,7 @@ def test_static_html_is_self_contained_and_atomic(model, tmp_path):
     # Nothing to fetch: no external scripts, styles or frames.
     for needle in ("<script src", "<link", "<iframe"):
         assert needle not in html
-    assert out.stat().st_mode & 0o777 == 0o666 & ~mv._umask(), "permissions like any file written with open()"
+    assert out.stat().st_mode & 0o777 == 0o666 & ~io._umask(), "permissions like any file written with open()"
 
 
 @pytest.mark.parametrize("fps", [0, -5, float("nan"), float("inf"), "fast", None])

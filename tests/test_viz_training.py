@@ -327,6 +327,12 @@ def test_frame_strip_renders_the_recorded_states(env):
     assert np.abs(both[3].astype(int) - both[0]).mean() > 5                # ... then the policy camera's
     with pytest.raises(ValueError, match="count"):
         vt.frame_strip(env, qpos, count=0)
+    held = qpos + [qpos[-1]] * 20                    # the arm then holds still for 20 steps
+    changed, _ = vt.frame_strip(env, held, count=4, width=160, height=120, spacing="change")
+    assert changed[0] == 0 and changed[-1] == len(held) - 1 and len(changed) == 4
+    assert sum(s > 12 for s in changed) == 1          # the still stretch appears once: as the last frame
+    with pytest.raises(ValueError, match="spacing"):
+        vt.frame_strip(env, qpos, count=3, spacing="motion")
 
 
 def test_replay_frames_reruns_the_logged_episode(evaluations):
@@ -463,31 +469,15 @@ def test_sensitivity_frame_reads_each_condition():
         vt.sensitivity_frame({})
 
 
-def test_strip_steps_follow_the_motion():
-    still_then_move = [np.zeros(3)] * 50 + [np.array([t / 10, 0, 0]) for t in range(1, 11)]
-    assert vt.strip_steps(still_then_move, 3) == [0, 30, 59]                 # evenly in time
-    motion = vt.strip_steps(still_then_move, 6, "motion")
-    assert motion[0] == 0 and motion[-1] == 59 and all(s >= 50 for s in motion[1:])   # where it moved
-    assert vt.strip_steps([np.zeros(3)] * 10, 3, "motion") == [0, 4, 9]     # nothing moved: evenly in time
-    with pytest.raises(ValueError, match="spacing"):
-        vt.strip_steps(still_then_move, 3, "frames")
-
-
-def test_repeat_frame_gives_each_models_spread_over_training_runs():
-    def table(**means):
-        return {"models": {m: {"mean": v, "level_1": v} for m, v in means.items()}}
-
-    frame = vt.repeat_frame({"s0": table(pivot_r=62.0, gr1=63.0), "s1": table(pivot_r=52.0, gr1=67.0),
-                             "s2": table(pivot_r=57.0)})
-    assert list(frame.index) == ["PIVOT-R", "GR-1"]
-    assert list(frame.loc["PIVOT-R"]) == [62.0, 52.0, 57.0, 3, 57.0, 52.0, 62.0]
-    gr1 = frame.loc["GR-1"]  # absent from s2: not counted
-    assert np.isnan(gr1["s2"]) and gr1["runs"] == 2 and gr1["average"] == 65.0 and gr1["lowest"] == 63.0
-    fig = vt.repeat_dots(frame)
-    assert [t.get_text() for t in fig.axes[0].get_yticklabels()] == ["PIVOT-R", "GR-1"]
-    plt.close(fig)
-    with pytest.raises(ValueError, match="no repeats"):
-        vt.repeat_frame({})
+def test_distinct_steps_pick_the_pictures_that_differ():
+    still_then_move = [np.zeros((2, 2))] * 50 + [np.full((2, 2), float(t)) for t in range(1, 11)]
+    steps = vt.distinct_steps(still_then_move, 4)
+    assert steps[0] == 0 and steps[-1] == 59 and len(steps) == 4
+    assert all(s >= 50 for s in steps[1:])              # the still stretch is shown once, at its start
+    assert vt.distinct_steps([np.zeros((2, 2))] * 10, 3) == [0, 4, 9]   # nothing changes: evenly in time
+    assert vt.distinct_steps([np.zeros((2, 2))] * 2, 5) == [0, 1]       # never more steps than there are
+    with pytest.raises(ValueError, match="count"):
+        vt.distinct_steps(still_then_move, 0)
 
 
 def test_quiet_progress_switches_bars_off_inside_only(capsys):

@@ -698,41 +698,60 @@ def read_episodes(run) -> list[dict]:
     return [dict(zip(outcomes, row)) for row in zip(*outcomes.values())]
 
 
-def strip_steps(qpos: Sequence[np.ndarray], count: int, spacing: str = "time") -> list[int]:
-    """Which steps of a recorded episode (its qpos per step) a strip of `count` frames shows, the first and the
-    last always among them. spacing "time": evenly spaced in time. "motion": evenly spaced along the path the
-    simulator's state travelled (the cumulative change of qpos, arm and objects), so a policy that moves early and
-    then stands still is shown where it moved, not in six copies of its stillness; an episode in which nothing
-    moved falls back to "time"."""
-    if spacing not in ("time", "motion"):
-        raise ValueError(f"spacing must be 'time' or 'motion', not {spacing!r}")
-    T = len(qpos)
-    if spacing == "motion" and T > 1:
-        path = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(np.asarray(qpos, float), axis=0), axis=1))])
-        if path[-1] > 1e-9:
-            marks = np.linspace(0.0, path[-1], count)
-            steps = {int(min(np.searchsorted(path, m), T - 1)) for m in marks[1:-1]} | {0, T - 1}
-            return sorted(steps)
-    return sorted({int(round(t)) for t in np.linspace(0, T - 1, count)})
+def distinct_steps(thumbnails: Sequence[np.ndarray], count: int) -> list[int]:
+    """`count` steps of an episode whose pictures differ most (`thumbnails`: one small image per step): the first
+    and the last, then again and again the step whose picture is furthest (mean absolute pixel difference) from
+    every step already chosen. A policy that moves early and then stands still is shown where it moved, not in
+    six copies of its stillness; an episode whose pictures never change is shown evenly in time."""
+    T = len(thumbnails)
+    if count < 1 or T == 0:
+        raise ValueError(f"distinct_steps needs count >= 1 and at least one picture (got {count}, {T})")
+    flat = np.asarray(thumbnails, np.float32).reshape(T, -1)
+    chosen = sorted({0, T - 1})[:count]
+    nearest = np.min([np.abs(flat - flat[c]).mean(axis=1) for c in chosen], axis=0)
+    while len(chosen) < min(count, T):
+        t = int(np.argmax(nearest))
+        if nearest[t] <= 1e-6:  # nothing left that differs: fill the rest evenly in time
+            for e in (int(round(x)) for x in np.linspace(0, T - 1, count)):
+                if len(chosen) < count and e not in chosen:
+                    chosen.append(e)
+            break
+        chosen.append(t)
+        nearest = np.minimum(nearest, np.abs(flat - flat[t]).mean(axis=1))
+    return sorted(set(chosen))
 
 
 def frame_strip(env, qpos: Sequence[np.ndarray], count: int = 6, cameras: Sequence[str] = ("overview",),
                 width: int = 320, height: int = 240, spacing: str = "time") -> tuple[list[int], list[np.ndarray]]:
-    """`count` frames of a recorded episode (its qpos per step; which ones: `strip_steps` with `spacing`),
-    rendered with the visual meshes from each camera in turn: (steps, images), the images camera by camera (one
-    grid row per camera with cols=count). The env's episode state is overwritten (reset it before stepping
-    again)."""
+    """`count` frames of a recorded episode (its qpos per step), rendered with the visual meshes from each camera in
+    turn: (steps, images), the images camera by camera (one grid row per camera with cols=count). Which frames:
+    spacing "time", evenly spaced in time; "change", the ones whose pictures differ most (`distinct_steps`, judged
+    on small renders of every step from the first camera). The env's episode state is overwritten (reset it before
+    stepping again)."""
     import mujoco
 
     if count < 1 or len(qpos) == 0 or not cameras:
         raise ValueError(f"frame_strip needs count >= 1, a non-empty qpos list and a camera (got {count}, "
                          f"{len(qpos)} states, cameras {list(cameras)})")
+    if spacing not in ("time", "change"):
+        raise ValueError(f"spacing must be 'time' or 'change', not {spacing!r}")
     env = env.unwrapped
-    steps = strip_steps(qpos, count, spacing)
-    images = {camera: [] for camera in cameras}
-    for t in steps:
+
+    def pose(t):
         env.data.qpos[:] = qpos[t]
         mujoco.mj_forward(env.model, env.data)
+
+    if spacing == "change":
+        thumbnails = []
+        for t in range(len(qpos)):
+            pose(t)
+            thumbnails.append(env.picture(cameras[0], width=80, height=60))
+        steps = distinct_steps(thumbnails, count)
+    else:
+        steps = sorted({int(round(t)) for t in np.linspace(0, len(qpos) - 1, count)})
+    images = {camera: [] for camera in cameras}
+    for t in steps:
+        pose(t)
         for camera in cameras:
             images[camera].append(env.picture(camera, width=width, height=height))
     return steps, [im for camera in cameras for im in images[camera]]
@@ -762,5 +781,5 @@ __all__ = ["PAPER_MAIN", "PAPER_GENERALIZATION", "LEVEL_COLUMNS", "VARIATION_COL
            "read_metrics", "loss_curves", "pretrain_curves", "probe_table", "probe_bars", "attention_parameters",
            "module_sizes", "preset_sizes", "main_frame", "generalization_frame", "paper_frame", "beside",
            "success_bars", "timing_frame", "per_skill_frame", "stopped_at", "failure_table", "read_episodes",
-           "frame_strip", "strip_steps", "replay_frames", "loss_summary", "pretrain_summary", "quiet_progress", "paired_frame", "ablation_frame",
+           "frame_strip", "distinct_steps", "replay_frames", "loss_summary", "pretrain_summary", "quiet_progress", "paired_frame", "ablation_frame",
            "ABLATION_REFERENCES", "committed_evaluation", "parser_comparison", "sensitivity_frame", "approach_failures", "repeat_frame", "repeat_dots"]

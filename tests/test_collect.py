@@ -165,19 +165,19 @@ def test_phrasing_and_control_rate_reach_env_and_file(tmp_path):
     assert config["phrasing"] == "test" and config["control_hz"] == 10.0
     assert sorted(p.name for p in tmp_path.iterdir()) == ["p.hdf5"], "no lock or temp file left"
     # The rate is handed to the env each worker builds.
-    col._init_worker({"image_size": 32, "phrasing": "test", "control_hz": 20.0, "noise": 0.0,
-                      "variation": "seen"})
+    worker = col.DemoWorker({"image_size": 32, "phrasing": "test", "control_hz": 20.0, "noise": 0.0,
+                             "noise_kind": "white", "variation": "seen"})
     try:
-        assert col._ENV.unwrapped.cfg.control_hz == 20.0 and col._ENV.unwrapped.cfg.phrasing == "test"
+        assert worker.env.unwrapped.cfg.control_hz == 20.0 and worker.env.unwrapped.cfg.phrasing == "test"
     finally:
-        col._close_worker()
+        worker.close()
 
 
 def test_no_successful_episode_means_no_file_and_exit_1(tmp_path, capsys, monkeypatch, restore_signals):
     from dataclasses import replace
 
-    real_run = col._run
-    monkeypatch.setattr(col, "_run", lambda job: (job, replace(real_run(job)[1], success=False)))
+    real_run = col.DemoWorker.run
+    monkeypatch.setattr(col.DemoWorker, "run", lambda self, job: replace(real_run(self, job), success=False))
     out = tmp_path / "empty.hdf5"
     assert col.main([*TINY, "--episodes-per-task", "1", "--out", str(out)]) == 1
     captured = capsys.readouterr()

@@ -328,9 +328,10 @@ def test_frame_strip_renders_the_recorded_states(env):
     with pytest.raises(ValueError, match="count"):
         vt.frame_strip(env, qpos, count=0)
     held = qpos + [qpos[-1]] * 20                    # the arm then holds still for 20 steps
-    changed, _ = vt.frame_strip(env, held, count=4, width=160, height=120, spacing="change")
-    assert changed[0] == 0 and changed[-1] == len(held) - 1 and len(changed) == 4
+    changed, pictures = vt.frame_strip(env, held, count=4, width=160, height=120, spacing="change")
+    assert changed[0] == 0 and changed[-1] == len(held) - 1 and 2 <= len(changed) <= 4
     assert sum(s > 12 for s in changed) == 1          # the still stretch appears once: as the last frame
+    assert len(pictures) == len(changed)
     with pytest.raises(ValueError, match="spacing"):
         vt.frame_strip(env, qpos, count=3, spacing="motion")
 
@@ -474,8 +475,10 @@ def test_distinct_steps_pick_the_pictures_that_differ():
     steps = vt.distinct_steps(still_then_move, 4)
     assert steps[0] == 0 and steps[-1] == 59 and len(steps) == 4
     assert all(s >= 50 for s in steps[1:])              # the still stretch is shown once, at its start
-    assert vt.distinct_steps([np.zeros((2, 2))] * 10, 3) == [0, 4, 9]   # nothing changes: evenly in time
-    assert vt.distinct_steps([np.zeros((2, 2))] * 2, 5) == [0, 1]       # never more steps than there are
+    moved_once = [np.zeros((2, 2))] * 5 + [np.ones((2, 2))] * 20
+    assert vt.distinct_steps(moved_once, 6) == [0, 24]   # two different pictures: two frames, not six
+    assert vt.distinct_steps([np.zeros((2, 2))] * 10, 3) == [0, 9]
+    assert vt.distinct_steps([np.zeros((2, 2))], 3) == [0]
     with pytest.raises(ValueError, match="count"):
         vt.distinct_steps(still_then_move, 0)
 

@@ -1,6 +1,10 @@
 """A process pool that survives its workers dying, and never hangs: results come back in job order.
 
-Used by `pivot_r.dataset.collect`; any picklable jobs and importable worker functions will do.
+A worker is an object built once in its process, `make_worker(*args)`, with `run(job) -> result` and `close()`;
+it holds what is costly to build (an env, a policy) for all the jobs that process runs, so no module keeps
+worker state in globals. `ordered_results` runs the same worker in this process when one worker is asked for.
+Used by collection (`pivot_r.dataset.collect`), evaluation (`pivot_r.evaluation.workers`) and frame banks
+(`pivot_r.encoders.frames`); any picklable jobs and an importable `make_worker` will do.
 """
 from __future__ import annotations
 
@@ -47,11 +51,11 @@ def _test_kill_hook(index: int) -> None:
     os.kill(os.getpid(), signal.SIGKILL)
 
 
-def _worker_main(conn, init, run, close, args) -> None:
-    """A worker process: `init(*args)` once, then `run(job)` for each job the parent sends, until None."""
+def _worker_main(conn, make_worker, args) -> None:
+    """A worker process: `make_worker(*args)` once, then its `run(job)` for each job the parent sends, until None."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle: it stops the workers
     try:
-        init(*args)
+        worker = make_worker(*args)
     except BaseException:
         conn.send(("init_error", None, traceback.format_exc()))
         return
@@ -66,14 +70,14 @@ def _worker_main(conn, init, run, close, args) -> None:
             index, job = message
             _test_kill_hook(index)
             try:
-                reply = ("ok", index, run(job))
+                reply = ("ok", index, worker.run(job))
             except Exception:
                 reply = ("error", index, traceback.format_exc())
             conn.send(reply)
     except (BrokenPipeError, ConnectionResetError):
         return
     finally:
-        close()
+        worker.close()
 
 
 def _death(process) -> str:
@@ -95,11 +99,10 @@ class OrderedPool:
     the job that worker held. That job is retried once in a fresh worker; a second death fails the run.
     """
 
-    def __init__(self, jobs: list, init, run, close, args: tuple, n_workers: int):
-        """init(*args) builds a worker's state, run(job) returns a job's result, close() cleans up; all three
-        must be importable functions (workers are spawned)."""
+    def __init__(self, jobs: list, make_worker, args: tuple, n_workers: int):
+        """`make_worker(*args)` builds a worker in each process (importable: workers are spawned)."""
         self.jobs, self.n_workers = jobs, n_workers
-        self.worker_args = (init, run, close, args)
+        self.worker_args = (make_worker, args)
         self.ctx = mp.get_context("spawn")  # fork would copy the parent's MuJoCo/EGL state
         self.workers: dict = {}            # process -> [pipe end, index of the job it holds or None]
         self.deaths: dict[int, int] = defaultdict(int)
@@ -208,3 +211,18 @@ class OrderedPool:
 
     def __exit__(self, *exc):
         self.close()
+
+
+def ordered_results(jobs: list, make_worker, args: tuple, n_workers: int):
+    """Yield (job, result) in job order: over `n_workers` processes, or in this process when it is 1 (no start-up
+    cost, and no separate worker whose death could be survived)."""
+    if n_workers > 1:
+        with OrderedPool(jobs, make_worker, args, n_workers) as pool:
+            yield from pool.results()
+        return
+    worker = make_worker(*args)
+    try:
+        for job in jobs:
+            yield job, worker.run(job)
+    finally:
+        worker.close()

@@ -35,7 +35,7 @@ from pivot_r.core.io import write_json
 from pivot_r.sim.seeds import TRAINING_SEED_BASE, episode_seed
 from pivot_r.sim.skills import LEVELS, SKILLS, check_level, check_skill
 from pivot_r.sim.tasks import get_variation
-from pivot_r.core.workpool import OrderedPool, PoolError, say as _say
+from pivot_r.core.workpool import PoolError, ordered_results, say as _say
 
 OUT_SUFFIXES = (".hdf5", ".h5")
 
@@ -229,55 +229,31 @@ def remove_stale_temp_files(out: Path) -> int:
 
 
 # -------------------------------------------------------------------------------------- running jobs
-_ENV = None
-_SETTINGS: dict = {}
+class DemoWorker:
+    """Records expert demos in one env, built once per worker process."""
 
+    def __init__(self, settings: dict):
+        from pivot_r.sim.env import MiniWaveEnv
 
-def _init_worker(settings: dict) -> None:
-    global _ENV, _SETTINGS
-    from pivot_r.sim.env import MiniWaveEnv
+        self.settings = settings
+        self.env = MiniWaveEnv(image_size=settings["image_size"], phrasing=settings["phrasing"],
+                               control_hz=settings["control_hz"])
 
-    _SETTINGS = settings
-    _ENV = MiniWaveEnv(image_size=settings["image_size"], phrasing=settings["phrasing"],
-                       control_hz=settings["control_hz"])
+    def run(self, job: Job):
+        from pivot_r.expert.demonstrator import ExpertConfig, record_demo
 
+        s = self.settings
+        cfg = ExpertConfig(noise=s["noise"], noise_kind=s["noise_kind"], seed=job.seed)
+        return record_demo(self.env, job.seed, {"level": job.level, "skill": job.skill, "variation": s["variation"]},
+                           cfg)
 
-def _close_worker() -> None:
-    global _ENV
-    if _ENV is not None:
-        _ENV.close()
-        _ENV = None
-
-
-def _run(job: Job):
-    from pivot_r.expert.demonstrator import ExpertConfig, record_demo
-
-    cfg = ExpertConfig(noise=_SETTINGS["noise"], noise_kind=_SETTINGS["noise_kind"], seed=job.seed)
-    demo = record_demo(_ENV, job.seed, {"level": job.level, "skill": job.skill,
-                                        "variation": _SETTINGS["variation"]}, cfg)
-    return job, demo
-
-
-def _run_demo(job: Job):
-    return _run(job)[1]
+    def close(self) -> None:
+        self.env.close()
 
 
 def run_jobs(jobs: list[Job], settings: dict, workers: int):
-    """Yield (job, demo) in job order.
-
-    A single worker runs in this process: no start-up cost, and no separate worker whose death could be
-    survived (if this process is killed, the next run removes its temporary file).
-    """
-    if workers > 1:
-        with OrderedPool(jobs, _init_worker, _run_demo, _close_worker, (settings,), workers) as pool:
-            yield from pool.results()
-        return
-    _init_worker(settings)
-    try:
-        for job in jobs:
-            yield _run(job)
-    finally:
-        _close_worker()
+    """Yield (job, demo) in job order. If this process is killed, the next run removes its temporary file."""
+    yield from ordered_results(jobs, DemoWorker, (settings,), workers)
 
 
 # ------------------------------------------------------------------------------------------ collecting

@@ -33,6 +33,7 @@ import h5py
 import numpy as np
 
 from pivot_r.core.config import DATA_DIR
+from pivot_r.core.workpool import ordered_results
 from pivot_r.sim import objects as objs
 from pivot_r.encoders import captions
 from pivot_r.encoders.base import GRID, NUM_TOKENS, resize_uint8
@@ -292,54 +293,39 @@ def _append(f: h5py.File, frames: list[dict], episode: int, meta: dict) -> None:
     f.attrs["episodes_done"] = episode + 1
 
 
-_WORKER: dict = {}
+class BankWorker:
+    """Renders and labels a bank's episodes in one env, built once per worker process."""
+
+    def __init__(self, cfg_json: str):
+        import multiprocessing as mp
+
+        import torch
+
+        from pivot_r.sim.env import MiniWaveEnv
+
+        if mp.parent_process() is not None:  # a pool's worker: one thread each, the pool is the parallelism
+            torch.set_num_threads(1)
+        d = json.loads(cfg_json)
+        self.cfg = BankConfig(**{**d, "variation_weights": tuple(d["variation_weights"])})
+        self.env = MiniWaveEnv(image_size=self.cfg.image_size, render_obs=False)
+        self.env.reset(seed=0)
+        self.labeler = SceneLabeler(self.env)
+
+    def run(self, episode: int) -> tuple[list[dict], dict]:
+        return episode_frames(self.env, self.labeler, self.cfg, episode)
+
+    def close(self) -> None:
+        self.labeler.close()
+        self.env.close()
 
 
-def _init_worker(cfg_json: str) -> None:
-    import torch
-
-    from pivot_r.sim.env import MiniWaveEnv
-
-    torch.set_num_threads(1)
-    d = json.loads(cfg_json)
-    cfg = BankConfig(**{**d, "variation_weights": tuple(d["variation_weights"])})
-    env = MiniWaveEnv(image_size=cfg.image_size, render_obs=False)
-    env.reset(seed=0)
-    _WORKER.update(cfg=cfg, env=env, labeler=SceneLabeler(env))
-
-
-def _render_episode(episode: int) -> tuple[list[dict], dict]:
-    return episode_frames(_WORKER["env"], _WORKER["labeler"], _WORKER["cfg"], episode)
-
-
-def _episodes_serial(cfg: BankConfig, first: int):
-    from pivot_r.sim.env import MiniWaveEnv
-
-    env = MiniWaveEnv(image_size=cfg.image_size, render_obs=False)
-    env.reset(seed=0)
-    labeler = SceneLabeler(env)
-    try:
-        episode = first
-        while True:
-            yield episode, *episode_frames(env, labeler, cfg, episode)
-            episode += 1
-    finally:
-        labeler.close()
-        env.close()
-
-
-def _episodes_parallel(cfg: BankConfig, first: int, workers: int):
-    """Episodes rendered by `workers` processes, handed over in episode order (so the bank is the same as a
-    serial one); a block of 2 x workers episodes is in flight at a time."""
-    import multiprocessing as mp
-
-    with mp.get_context("spawn").Pool(workers, _init_worker, (cfg.to_json(),)) as pool:
-        episode = first
-        while True:
-            block = range(episode, episode + 2 * workers)
-            for e, (frames, meta) in zip(block, pool.imap(_render_episode, block)):
-                yield e, frames, meta
-            episode += len(block)
+def _episodes(cfg: BankConfig, first: int, workers: int):
+    """(episode, frames, meta) from episode `first` on, in episode order (so the bank is the same with any number
+    of workers); the pool runs at most 2 x workers episodes ahead of the one it hands over next."""
+    # more episodes than the bank can need (every episode gives at least one frame): the caller stops when it is full
+    episodes = range(first, first + 2 * cfg.frames + 100)
+    for episode, (frames, meta) in ordered_results(episodes, BankWorker, (cfg.to_json(),), workers):
+        yield episode, frames, meta
 
 
 def build_bank(cfg: BankConfig, path: str | Path | None = None, progress: bool = True, workers: int = 1) -> Path:
@@ -375,7 +361,7 @@ def build_bank(cfg: BankConfig, path: str | Path | None = None, progress: bool =
         bar = tqdm(total=cfg.frames, initial=min(done, cfg.frames), unit="frame", desc=f"frame bank {path.name}",
                    disable=not progress)
         first = int(f.attrs["episodes_done"])
-        episodes = _episodes_serial(cfg, first) if workers == 1 else _episodes_parallel(cfg, first, workers)
+        episodes = _episodes(cfg, first, workers)
         try:
             if done < cfg.frames:  # (a run killed after its last episode has nothing left to render)
                 for episode, frames, meta in episodes:

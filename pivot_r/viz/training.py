@@ -698,23 +698,22 @@ def read_episodes(run) -> list[dict]:
     return [dict(zip(outcomes, row)) for row in zip(*outcomes.values())]
 
 
-def distinct_steps(thumbnails: Sequence[np.ndarray], count: int) -> list[int]:
-    """`count` steps of an episode whose pictures differ most (`thumbnails`: one small image per step): the first
+def distinct_steps(thumbnails: Sequence[np.ndarray], count: int, min_change: float = 0.15) -> list[int]:
+    """Up to `count` steps of an episode whose pictures differ (`thumbnails`: one small image per step): the first
     and the last, then again and again the step whose picture is furthest (mean absolute pixel difference) from
-    every step already chosen. A policy that moves early and then stands still is shown where it moved, not in
-    six copies of its stillness; an episode whose pictures never change is shown evenly in time."""
+    every step already chosen, as long as that distance is at least `min_change` of the largest change from the
+    first picture. A policy that moves early and then stands still is shown where it moved and once standing
+    still, in fewer than `count` frames if fewer differ, not in six copies of its stillness."""
     T = len(thumbnails)
     if count < 1 or T == 0:
         raise ValueError(f"distinct_steps needs count >= 1 and at least one picture (got {count}, {T})")
     flat = np.asarray(thumbnails, np.float32).reshape(T, -1)
     chosen = sorted({0, T - 1})[:count]
     nearest = np.min([np.abs(flat - flat[c]).mean(axis=1) for c in chosen], axis=0)
+    largest = float(np.abs(flat - flat[0]).mean(axis=1).max())
     while len(chosen) < min(count, T):
         t = int(np.argmax(nearest))
-        if nearest[t] <= 1e-6:  # nothing left that differs: fill the rest evenly in time
-            for e in (int(round(x)) for x in np.linspace(0, T - 1, count)):
-                if len(chosen) < count and e not in chosen:
-                    chosen.append(e)
+        if nearest[t] <= max(min_change * largest, 1e-6):  # what is left looks like a frame already shown
             break
         chosen.append(t)
         nearest = np.minimum(nearest, np.abs(flat - flat[t]).mean(axis=1))
@@ -724,9 +723,9 @@ def distinct_steps(thumbnails: Sequence[np.ndarray], count: int) -> list[int]:
 def frame_strip(env, qpos: Sequence[np.ndarray], count: int = 6, cameras: Sequence[str] = ("overview",),
                 width: int = 320, height: int = 240, spacing: str = "time") -> tuple[list[int], list[np.ndarray]]:
     """`count` frames of a recorded episode (its qpos per step), rendered with the visual meshes from each camera in
-    turn: (steps, images), the images camera by camera (one grid row per camera with cols=count). Which frames:
-    spacing "time", evenly spaced in time; "change", the ones whose pictures differ most (`distinct_steps`, judged
-    on small renders of every step from the first camera). The env's episode state is overwritten (reset it before
+    turn: (steps, images), the images camera by camera (one grid row per camera with cols=len(steps)). Which
+    frames: spacing "time", `count` evenly spaced in time; "change", up to `count` whose pictures differ
+    (`distinct_steps`, judged on small renders of every step from the first camera). The env's episode state is overwritten (reset it before
     stepping again)."""
     import mujoco
 

@@ -235,3 +235,19 @@ def test_torch_compiler_imports_after_rendering():
             "print('ok')")
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert res.returncode == 0 and res.stdout.strip() == "ok", res.stderr[-2000:]
+
+
+def test_the_object_list_does_not_give_the_target_away(fast_env):
+    """info["objects"] is in catalogue order on every scene: its order says nothing about which object the
+    instruction means (the task places the target first, and a parser returning objects[0] used to score
+    every multi-object episode)."""
+    first_is_target = scenes = 0
+    for seed in range(24):
+        skill = SKILLS[seed % len(SKILLS)]
+        _, info = fast_env.reset(seed=seed, options={"skill": skill, "level": 2 + seed % 3})
+        names = [o["name"] for o in info["objects"]]
+        assert names == sorted(names, key=objects.CATALOG_INDEX.__getitem__)
+        if len(names) > 1 and info["target"] in names:
+            scenes += 1
+            first_is_target += names[0] == info["target"]
+    assert scenes >= 12 and first_is_target < scenes, (first_is_target, scenes)

@@ -370,8 +370,10 @@ class MiniWaveEnv(gymnasium.Env):
                                  float(np.degrees(self.door_angle())), t.direction)
 
     def scene_objects(self) -> list[dict]:
+        """The scene's objects, in catalogue order: the task places its target first (so that later objects keep
+        out of its path), and a list in that order would tell a parser which object the instruction means."""
         out = []
-        for name in self.task.object_names:
+        for name in sorted(self.task.object_names, key=objs.CATALOG_INDEX.__getitem__):
             spec = objs.get(name)
             out.append({"name": name, "category": spec.category, "color": spec.color, "shape": spec.shape,
                         "size": spec.size, "position": self.object_pose(name)[0].round(4).tolist(),

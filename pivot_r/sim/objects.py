@@ -138,6 +138,7 @@ CATALOG: tuple[ObjectSpec, ...] = (
 )
 
 BY_NAME: dict[str, ObjectSpec] = {o.name: o for o in CATALOG}
+CATALOG_INDEX: dict[str, int] = {o.name: k for k, o in enumerate(CATALOG)}
 
 
 def get(name: str) -> ObjectSpec:

@@ -115,12 +115,19 @@ class PolicyRunner:
         self._frames.append(tokens)
         self._states.append(s)
 
-    def batch(self, instruction: str, primitive_text: str) -> dict:
+    def history_now(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """The encoded frames (h, 49, d) and states (h, s) of the history now: a snapshot that an asynchronous
+        module reads later, while the control loop goes on observing."""
         if not self._frames:
             raise RuntimeError("observe(obs) before asking for an action")
+        return torch.stack(list(self._frames)), torch.stack(list(self._states))
+
+    def batch(self, instruction: str, primitive_text: str, history: tuple | None = None) -> dict:
+        """The model's input for `instruction` and `primitive_text` on `history` (default: the history now)."""
+        frames, states = self.history_now() if history is None else history
         text, mask = self.prompts.encode([instruction], [primitive_text])
-        states = torch.stack(list(self._states))[None]
-        batch = {"obs_tokens": torch.stack(list(self._frames))[None], "state": states[..., :self.model.cfg.state_dim],
+        states = states[None]
+        batch = {"obs_tokens": frames[None], "state": states[..., :self.model.cfg.state_dim],
                  "text_tokens": text.to(self.device), "text_mask": mask.to(self.device)}
         if self.privileged:
             batch["target_offset"] = states[..., self.model.cfg.state_dim:]

@@ -1,0 +1,72 @@
+"""A trained policy and a primitive parser as the three modules of the asynchronous executor (`pivot_r.evaluation.ahe`).
+
+    observe            the control loop, every step: encode the new frame into the runner's history, and take a
+                       snapshot (the encoded history, the state, the parser's observation)
+    parse              the parser on a snapshot's observation -> the current primitive's text
+    predict_waypoint   PIVOT-R's scene module on a snapshot and a primitive -> F_M' (None for the baselines,
+                       whose one network is all action module)
+    act                the action module on a snapshot, a primitive and F_M' -> the action
+
+Snapshots are copies, so a module that runs late (another thread, or later on the simulated clock) reads the
+history as it was when it started, never one that the control loop changed under it.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+
+@dataclass(frozen=True)
+class Snapshot:
+    history: tuple[torch.Tensor, torch.Tensor]   # encoded frames (h, 49, d) and states (h, s)
+    instruction: str
+    observation: object                           # the parser's `pivot_r.vlm.Observation`
+
+
+class PolicyModules:
+    def __init__(self, runner, parser):
+        if runner.privileged:
+            raise ValueError("a privileged_target checkpoint reads the simulator every step; the executor runs the "
+                             "policies that read pixels, state and text")
+        self.runner, self.parser = runner, parser
+        self.has_scene = runner.has_scene_module
+        self.reset()
+
+    def reset(self) -> None:
+        self.runner.reset()
+        self.parser.reset()
+        self.states: list[np.ndarray] = []
+
+    def expect(self) -> dict:
+        """The shapes of a usable action and F_M', for the executor's garbage check."""
+        cfg = self.runner.model.cfg
+        return {"action": (cfg.action_dim,), "scene": (1, cfg.num_tokens, cfg.token_width) if self.has_scene else None}
+
+    def observe(self, obs: dict, info: dict) -> Snapshot:
+        from pivot_r.vlm import Observation
+
+        self.runner.observe(obs)
+        observation = Observation.from_env(obs, info, self.states)
+        self.states.append(obs["state"])
+        return Snapshot(self.runner.history_now(), info["instruction"], observation)
+
+    def parse(self, snapshot: Snapshot) -> str | None:
+        result = self.parser(snapshot.observation)
+        return result.primitive.text if result.primitive is not None else None
+
+    def predict_waypoint(self, snapshot: Snapshot, primitive: str):
+        if not self.has_scene:
+            return None
+        with torch.no_grad():
+            return self.runner.model.predict_waypoint(self._batch(snapshot, primitive))
+
+    def act(self, snapshot: Snapshot, primitive: str, waypoint) -> np.ndarray:
+        batch = self._batch(snapshot, primitive)
+        model = self.runner.model
+        action = model.act(batch, waypoint_feature=waypoint) if self.has_scene else model.act(batch)
+        return action[0].cpu().numpy().astype(np.float32)
+
+    def _batch(self, snapshot: Snapshot, primitive: str) -> dict:
+        return self.runner.batch(snapshot.instruction, primitive, snapshot.history)

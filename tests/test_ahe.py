@@ -167,3 +167,20 @@ def test_stop_names_a_module_that_hangs(runner, env):
         ex.stop(timeout_s=0.2)
     time.sleep(3.0)  # the hung call returns; the thread then sees the stop and ends
     assert not [t for t in threading.enumerate() if t.name.startswith("ahe-")]
+
+
+def test_the_bench_times_both_modes_in_one_run(tmp_path):
+    import json
+
+    from pivot_r.bench import ahe as bench
+
+    out = tmp_path / "bench_ahe.json"
+    assert bench.main(["--presets", "cpu", "--parsers", "grounded", "--seconds", "1.5", "--sync-steps", "3",
+                       "--out", str(out)]) == 0
+    doc = json.loads(out.read_text())
+    run = doc["results"]["cpu"]["grounded"]
+    assert doc["command"].startswith("python -m pivot_r.bench ahe") and "cores" in doc["machine"]
+    assert run["sync"]["steps"] == 3 and run["ahe"]["steps"] >= 5
+    assert run["sync"]["modules"]["scene"]["calls"] == 3, "sync runs the scene module at every step"
+    assert run["ahe"]["modules"]["scene"]["calls"] < run["ahe"]["steps"], "AHE runs it at its own, lower rate"
+    assert run["ratio_sync_over_ahe"]["control_step_ms_mean"] > 0

@@ -3,7 +3,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-BENCHES = {"sim": "pivot_r.bench.sim", "model": "pivot_r.bench.model"}
+BENCHES = {"sim": "pivot_r.bench.sim", "model": "pivot_r.bench.model", "ahe": "pivot_r.bench.ahe"}
 
 
 def main(argv=None) -> int:

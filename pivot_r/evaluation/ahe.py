@@ -341,8 +341,10 @@ class ThreadedExecutor(_Executor):
             with self._lock:
                 first = self._snapshot is None
                 self._snapshot = (snapshot, now)
-            if first:
+            if first:  # the awaited first outputs are the episode's start-up, not a control step's cost
+                waited = time.perf_counter()
                 self._await_first_outputs()
+                t0 += time.perf_counter() - waited
             with self._lock:
                 primitive, waypoint = self.buffers["parser"], self.buffers["scene"]
         now = self._now()

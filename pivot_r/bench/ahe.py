@@ -41,16 +41,16 @@ def build_runner(preset: str, ckpt: str | None):
     return PolicyRunner(make_model("pivot_r", get_preset(preset), image.dim, text.dim), image, text)
 
 
-def run_mode(modules, env, mode: str, rates: Rates, seconds: float, max_steps: int, seed: int) -> dict:
-    """Control steps at the action rate for `seconds` (at most `max_steps`): the executor's report."""
+def run_mode(modules, env, mode: str, rates: Rates, steps: int, seed: int) -> dict:
+    """`steps` control steps, paced at the action rate (sync steps run late when they take longer than a period):
+    the executor's report."""
     obs, info = env.reset(seed=seed, options={"level": 2, "skill": "pick"})
     modules.reset()
     ex = ThreadedExecutor(modules, mode, rates, expect=modules.expect())
     period = 1.0 / rates.action
     with ex:
-        start = time.perf_counter()
-        tick = start
-        while len(ex.step_ms) < max_steps and time.perf_counter() - start < seconds:
+        tick = time.perf_counter()
+        while len(ex.step_ms) < steps:
             action = ex.step(obs, info)
             obs, _, terminated, truncated, info = env.step(action)
             if terminated or truncated:
@@ -70,9 +70,9 @@ def bench(preset: str, parser: str, rates: Rates, seconds: float, sync_steps: in
     env = MiniWaveEnv(image_size=224, control_hz=rates.action)
     modules = PolicyModules(runner, make_parser(parser))
     try:
-        run_mode(modules, env, "sync", rates, seconds=3600.0, max_steps=3, seed=2)  # warm-up: loads, first calls
-        sync = run_mode(modules, env, "sync", rates, seconds=3600.0, max_steps=sync_steps, seed=3)
-        ahe = run_mode(modules, env, "ahe", rates, seconds=seconds, max_steps=10_000, seed=3)
+        run_mode(modules, env, "sync", rates, steps=3, seed=2)  # warm-up: model loads, first calls
+        sync = run_mode(modules, env, "sync", rates, steps=sync_steps, seed=3)
+        ahe = run_mode(modules, env, "ahe", rates, steps=max(1, round(seconds * rates.action)), seed=3)
     finally:
         env.close()
     ratio = {k: round(sync[k] / ahe[k], 2) for k in ("control_step_ms_mean", "control_step_ms_p50")
@@ -94,7 +94,7 @@ def main(argv=None) -> int:
     p.add_argument("--parsers", nargs="+", default=["grounded", "smollm"], choices=["grounded", "smollm"])
     p.add_argument("--rates", type=float, nargs=3, default=[1.0, 10 / 3, 10.0], metavar=("PARSER", "SCENE", "ACTION"),
                    help="module rates in Hz (default 1, 3.33, 10: the paper's 3:10:30 at a 10 Hz control rate)")
-    p.add_argument("--seconds", type=float, default=config.smoke_or(20.0, 2.0), help="AHE run length per setting")
+    p.add_argument("--seconds", type=float, default=config.smoke_or(20.0, 2.0), help="AHE run length per setting, in control steps' time (steps = seconds x action rate)")
     p.add_argument("--sync-steps", type=int, default=config.smoke_or(10, 2), help="control steps in sync mode")
     p.add_argument("--ckpt", help="time a trained checkpoint instead of random weights (its own preset)")
     p.add_argument("--threads", type=int, help="torch threads (default: torch's own choice)")

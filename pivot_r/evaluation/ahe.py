@@ -136,6 +136,8 @@ class _Executor:
         self.step_ms: list[float] = []     # the control step: snapshot (encoder) + action module (+ all, in sync)
         self.elapsed_s = 0.0
         self.timeline: list[tuple[str, float, float]] = []   # (module, start, end) in clock seconds
+        # per control step: (its time, the time of the snapshot behind the primitive and behind F_M' it used)
+        self.uses: list[tuple[float, float | None, float | None]] = []
         self._stalled: dict[str, bool] = {"parser": False, "scene": False}
         self._last_action: np.ndarray | None = None
 
@@ -168,6 +170,12 @@ class _Executor:
             self.stats[module].fault("stalled", f"newest output {now - out.ready_at:.2f} s old")
         self._stalled[module] = stalled
         return out.value
+
+    def _read(self, buffers: dict, now: float) -> tuple:
+        """The newest primitive and F_M' for the action module at `now`, with their ages recorded."""
+        p, w = buffers["parser"], buffers["scene"]
+        self.uses.append((now, p.seen_at if p else None, w.seen_at if w else None))
+        return self._use("parser", p, now), self._use("scene", w, now)
 
     def _action(self, snapshot, primitive, waypoint, now: float) -> np.ndarray:
         if primitive is None or (waypoint is None and self.expect.get("scene") is not None):
@@ -240,8 +248,7 @@ class SimulatedExecutor(_Executor):
                         self._run(m, now, snapshot, primitive)
                 while self.next_tick[m] <= now + 1e-9:
                     self.next_tick[m] += period
-        primitive = self._use("parser", self.buffers["parser"], now)
-        waypoint = self._use("scene", self.buffers["scene"], now)
+        primitive, waypoint = self._read(self.buffers, now)
         action = self._action(snapshot, primitive, waypoint, now)
         self.timeline.append(("action", now, now))
         self.step_ms.append(1000.0 * (time.perf_counter() - t0))
@@ -336,7 +343,7 @@ class ThreadedExecutor(_Executor):
                                       self.buffers["parser"].value, now=now)
                 if value is not None:
                     self.buffers["scene"] = Output(value, now, now)
-            primitive, waypoint = self.buffers["parser"], self.buffers["scene"]
+            buffers = dict(self.buffers)
         else:
             with self._lock:
                 first = self._snapshot is None
@@ -346,10 +353,9 @@ class ThreadedExecutor(_Executor):
                 self._await_first_outputs()
                 t0 += time.perf_counter() - waited
             with self._lock:
-                primitive, waypoint = self.buffers["parser"], self.buffers["scene"]
+                buffers = dict(self.buffers)
         now = self._now()
-        primitive = self._use("parser", primitive, now)
-        waypoint = self._use("scene", waypoint, now)
+        primitive, waypoint = self._read(buffers, now)
         action = self._action(snapshot, primitive, waypoint, now)
         with self._lock:
             self.timeline.append(("action", now, self._now()))

@@ -26,19 +26,7 @@ from pivot_r.core.io import write_json
 from pivot_r.core.provenance import cpu_description
 from pivot_r.evaluation.ahe import Rates, ThreadedExecutor
 
-ENCODERS = {"cpu": "simclip:random", "paper": "openclip:ViT-B-32:random"}
 PAPER_MS = {"sync": 756.0, "ahe": 27.0}
-
-
-def build_runner(preset: str, ckpt: str | None):
-    from pivot_r.encoders import make_image_encoder, make_text_encoder
-    from pivot_r.evaluation.policy import PolicyRunner
-    from pivot_r.models import get_preset, make_model
-
-    if ckpt:
-        return PolicyRunner.from_checkpoint(ckpt)
-    image, text = make_image_encoder(ENCODERS[preset]), make_text_encoder("minilm")
-    return PolicyRunner(make_model("pivot_r", get_preset(preset), image.dim, text.dim), image, text)
 
 
 def run_mode(modules, env, mode: str, rates: Rates, steps: int, seed: int) -> dict:
@@ -62,11 +50,11 @@ def run_mode(modules, env, mode: str, rates: Rates, steps: int, seed: int) -> di
 
 
 def bench(preset: str, parser: str, rates: Rates, seconds: float, sync_steps: int, ckpt: str | None) -> dict:
-    from pivot_r.evaluation.ahe_policy import PolicyModules
+    from pivot_r.evaluation.ahe_policy import PolicyModules, load_runner
     from pivot_r.sim.env import MiniWaveEnv
     from pivot_r.vlm import make_parser
 
-    runner = build_runner(preset, ckpt)
+    runner = load_runner(ckpt, preset)
     env = MiniWaveEnv(image_size=224, control_hz=rates.action)
     modules = PolicyModules(runner, make_parser(parser))
     try:
@@ -90,7 +78,7 @@ def bench(preset: str, parser: str, rates: Rates, seconds: float, sync_steps: in
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m pivot_r.bench ahe", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--presets", nargs="+", default=["cpu", "paper"], choices=sorted(ENCODERS))
+    p.add_argument("--presets", nargs="+", default=["cpu", "paper"], choices=["cpu", "paper"])
     p.add_argument("--parsers", nargs="+", default=["grounded", "smollm"], choices=["grounded", "smollm"])
     p.add_argument("--rates", type=float, nargs=3, default=[1.0, 10 / 3, 10.0], metavar=("PARSER", "SCENE", "ACTION"),
                    help="module rates in Hz (default 1, 3.33, 10: the paper's 3:10:30 at a 10 Hz control rate)")

@@ -298,8 +298,11 @@ class ThreadedExecutor(_Executor):
         while not self._stop.is_set():
             with self._lock:
                 snap, primitive = self._snapshot, self.buffers["parser"]
-            if snap is not None and (module == "parser" or primitive is not None):
-                self._compute(module, snap, primitive)
+            if snap is None or (module == "scene" and primitive is None):  # nothing to work on yet: look again soon
+                self._stop.wait(0.002)
+                tick = self._now()
+                continue
+            self._compute(module, snap, primitive)
             tick += period
             self._stop.wait(max(0.0, tick - self._now()))
             tick = max(tick, self._now() - period)  # a module slower than its rate starts again at once

@@ -70,3 +70,44 @@ class PolicyModules:
 
     def _batch(self, snapshot: Snapshot, primitive: str) -> dict:
         return self.runner.batch(snapshot.instruction, primitive, snapshot.history)
+
+
+RANDOM_ENCODERS = {"smoke": "simclip:random", "cpu": "simclip:random", "paper": "openclip:ViT-B-32:random"}
+
+
+def load_runner(ckpt: str | None = None, preset: str = "cpu"):
+    """A trained checkpoint's `PolicyRunner`, or (no checkpoint) a PIVOT-R of `preset`'s shapes with random weights
+    and random encoders: what it costs to run, not what it does."""
+    from pivot_r.encoders import make_image_encoder, make_text_encoder
+    from pivot_r.evaluation.policy import PolicyRunner
+    from pivot_r.models import get_preset, make_model
+
+    if ckpt:
+        return PolicyRunner.from_checkpoint(ckpt)
+    image, text = make_image_encoder(RANDOM_ENCODERS[preset]), make_text_encoder("minilm")
+    return PolicyRunner(make_model("pivot_r", get_preset(preset), image.dim, text.dim), image, text)
+
+
+def play_episode(env, executor, modules: PolicyModules, seed: int, options: dict, max_steps: int | None = None) -> dict:
+    """One episode under `executor` (reset here); its outcome and the executor's report. On the real clock the loop
+    keeps the action rate: a step that ends early waits for its period, one that ends late does not."""
+    import time
+
+    from pivot_r.evaluation.ahe import ThreadedExecutor
+
+    obs, info = env.reset(seed=seed, options=options)
+    modules.reset()
+    executor.reset_stats()
+    if hasattr(executor, "reset"):
+        executor.reset()
+    real, period = isinstance(executor, ThreadedExecutor), 1.0 / executor.rates.action
+    steps, done, tick = 0, False, time.perf_counter()
+    while not done and (max_steps is None or steps < max_steps):
+        obs, _, terminated, truncated, info = env.step(executor.step(obs, info))
+        steps += 1
+        done = terminated or truncated
+        if real:
+            tick = max(tick + period, time.perf_counter() - period)
+            time.sleep(max(0.0, tick - time.perf_counter()))
+    executor.stop()
+    return {"success": bool(info["success"]), "steps": steps, "report": executor.report()}

@@ -471,12 +471,14 @@ def test_sensitivity_frame_reads_each_condition():
 
 
 def test_distinct_steps_pick_the_pictures_that_differ():
-    still_then_move = [np.zeros((2, 2))] * 50 + [np.full((2, 2), float(t)) for t in range(1, 11)]
+    still_then_move = [np.zeros((2, 2))] * 50 + [np.full((2, 2), 5.0 * t) for t in range(1, 11)]
     steps = vt.distinct_steps(still_then_move, 4)
     assert steps[0] == 0 and steps[-1] == 59 and len(steps) == 4
     assert all(s >= 50 for s in steps[1:])              # the still stretch is shown once, at its start
-    moved_once = [np.zeros((2, 2))] * 5 + [np.ones((2, 2))] * 20
+    moved_once = [np.zeros((2, 2))] * 5 + [np.full((2, 2), 9.0)] * 20
     assert vt.distinct_steps(moved_once, 6) == [0, 24]   # two different pictures: two frames, not six
+    creeping = [np.full((2, 2), 0.1 * t) for t in range(10)]   # under half a grey level from one to the next
+    assert len(vt.distinct_steps(creeping, 6)) < 6
     assert vt.distinct_steps([np.zeros((2, 2))] * 10, 3) == [0, 9]
     assert vt.distinct_steps([np.zeros((2, 2))], 3) == [0]
     with pytest.raises(ValueError, match="count"):

@@ -698,11 +698,13 @@ def read_episodes(run) -> list[dict]:
     return [dict(zip(outcomes, row)) for row in zip(*outcomes.values())]
 
 
-def distinct_steps(thumbnails: Sequence[np.ndarray], count: int, min_change: float = 0.15) -> list[int]:
+def distinct_steps(thumbnails: Sequence[np.ndarray], count: int, min_change: float = 0.15,
+                   min_levels: float = 0.5) -> list[int]:
     """Up to `count` steps of an episode whose pictures differ (`thumbnails`: one small image per step): the first
     and the last, then again and again the step whose picture is furthest (mean absolute pixel difference) from
     every step already chosen, as long as that distance is at least `min_change` of the largest change from the
-    first picture. A policy that moves early and then stands still is shown where it moved and once standing
+    first picture and at least `min_levels` grey levels (of 255; the arm moving a few centimetres changes an 80 x 60
+    overview by about one). A policy that moves early and then stands still is shown where it moved and once standing
     still, in fewer than `count` frames if fewer differ, not in six copies of its stillness."""
     T = len(thumbnails)
     if count < 1 or T == 0:
@@ -713,7 +715,7 @@ def distinct_steps(thumbnails: Sequence[np.ndarray], count: int, min_change: flo
     largest = float(np.abs(flat - flat[0]).mean(axis=1).max())
     while len(chosen) < min(count, T):
         t = int(np.argmax(nearest))
-        if nearest[t] <= max(min_change * largest, 1e-6):  # what is left looks like a frame already shown
+        if nearest[t] < max(min_change * largest, min_levels, 1e-6):  # what is left looks like one already shown
             break
         chosen.append(t)
         nearest = np.minimum(nearest, np.abs(flat - flat[t]).mean(axis=1))

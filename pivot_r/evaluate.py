@@ -34,7 +34,10 @@ flock, then fsync), so a killed run loses only the episodes in flight; the same 
 logged ones. The log's first line names the policy and the settings that change results; a log written
 for another policy or other settings is refused. A lock on the log refuses a second evaluator on --out.
 At the end `<out>/results.json` holds the summary (also printed), and `--replays` writes MeshCat HTML
-replays of the first success and the first failure, re-run deterministically from their seeds.
+replays of the first success and the first failure, re-run deterministically from their seeds. A results.json that
+summarises episodes this run does not ask for (a finished run of more --episodes, other levels or skills) is not
+rewritten unless --force; a log whose records lack fields, or repeat an episode with another outcome, is refused.
+Bad input is one line on stderr (exit status 2; a run that cannot go on, 1).
 
 `pivot_r.evaluation` holds the code: `evaluate(policy_factory, out, ...)` and `evaluate_checkpoint(ckpt, out, ...)`
 run the same evaluation from Python (notebooks), and `pivot_r.evaluation.tables` turns several runs' summaries into
@@ -52,6 +55,7 @@ from typing import Callable
 
 from pivot_r.core.command import recorded_command
 from pivot_r.core.config import smoke_or
+from pivot_r.core.outputs import ArgumentParser, check_output_folder, one_line
 from pivot_r.core.workpool import PoolError
 from pivot_r.evaluation.checkpoints import checkpoint_policy
 from pivot_r.evaluation.episodes import (
@@ -74,8 +78,8 @@ def _arg_parser() -> argparse.ArgumentParser:
     from pivot_r.sim.tasks import VARIATIONS
     from pivot_r.vlm import PARSERS
 
-    p = argparse.ArgumentParser(prog="python -m pivot_r.evaluate", description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = ArgumentParser(prog="python -m pivot_r.evaluate", description=__doc__,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
     which = p.add_mutually_exclusive_group(required=True)
     which.add_argument("--ckpt", help="a training checkpoint (data/checkpoints/<run>/last.pt)")
     which.add_argument("--policy", choices=sorted(REFERENCE_POLICIES),
@@ -102,6 +106,9 @@ def _arg_parser() -> argparse.ArgumentParser:
                                      "refused")
     p.add_argument("--control-hz", type=float, help="with --policy only (default 10); a checkpoint sets its own")
     p.add_argument("--image-size", type=int, help="policy image side (default: the training dataset's, else 224)")
+    p.add_argument("--force", action="store_true",
+                   help="rewrite an --out/results.json that summarises other episodes (more --episodes, other levels "
+                        "or skills); without it such a run is refused")
     return p
 
 
@@ -143,6 +150,12 @@ def _seed_and_phrasing(args, data: TrainingData | None) -> tuple[int, str]:
     return int(data.collection_seed), (args.phrasing or "train")
 
 
+def _is_checkpoint_error(e: Exception) -> bool:
+    from pivot_r.training.checkpoint import CheckpointError  # imported here: it loads torch
+
+    return isinstance(e, CheckpointError)
+
+
 def main(argv=None) -> int:
     from pivot_r.dataset.hdf5 import DatasetError
 
@@ -151,8 +164,7 @@ def main(argv=None) -> int:
     skills = list(SKILLS) if args.skills == ["all"] else args.skills
     command = recorded_command("pivot_r.evaluate", argv)
     try:
-        if Path(args.out).exists() and not Path(args.out).is_dir():
-            raise ValueError(f"--out {args.out} is a file; name a folder")
+        check_output_folder(args.out, "--out")  # a file, or a folder that cannot be written: refused now
         factory, kwargs, data = _resolve(args)
         seed, phrasing = _seed_and_phrasing(args, data)
         config = EvalConfig(levels=tuple(args.levels), skills=tuple(skills), episodes=args.episodes,
@@ -168,18 +180,21 @@ def main(argv=None) -> int:
             except ImportError as e:
                 raise ValueError(f"--ckpt needs pivot_r.evaluation.policy.PolicyRunner, which cannot be imported: {e}") from None
     except (ValueError, EvaluationError, DatasetError) as e:
+        if args.ckpt and _is_checkpoint_error(e):  # a damaged or foreign file, not a usage error: one line, exit 1
+            print(f"evaluate: {e}", file=sys.stderr)
+            return 1
         p.error(str(e))
     for sig in (signal.SIGINT, signal.SIGTERM):  # explicit: a process started in the background ignores SIGINT
         signal.signal(sig, interrupt)
     try:
-        summary = evaluate(factory, args.out, config, command=command, **kwargs)
+        summary = evaluate(factory, args.out, config, command=command, force=args.force, **kwargs)
     except BaseException as e:  # evaluate() has stopped its workers whatever ended it
         if interrupted() or isinstance(e, KeyboardInterrupt):
             print(f"interrupted: finished episodes are in {Path(args.out) / LOG_NAME}; run the same command "
                   "again to resume", file=sys.stderr)
             return 130
-        if isinstance(e, EvaluationError):
-            print(f"evaluate: {e}", file=sys.stderr)
+        if isinstance(e, (EvaluationError, ValueError, OSError)):  # a damaged log, a folder removed under the run
+            print(f"evaluate: {one_line(e)}", file=sys.stderr)
             return 1
         if isinstance(e, PoolError):  # a worker died twice or an episode raised; what finished is logged
             print(f"evaluate: {e}\nthe episodes finished before are in "

@@ -13,6 +13,10 @@ resumes: the dataset is skipped once written, pretraining and training continue 
 evaluation from its per-episode log. Run the same command again after an interruption. `--dry-run` prints the
 commands only; `--stages` picks some.
 
+Every --set is checked against ModelConfig before any stage runs, and a run whose --set settings would change a
+model that is trained already (its checkpoint holds other settings: training would resume it in place, and its
+evaluations, which name the checkpoint, could never resume) is refused: it needs a --name of its own.
+
 Variants (ablations) of the main run: `--name N` with what it changes, e.g. `--name noise03 --noise 0.3
 --variations seen`. A variant keeps its own dataset (data/miniwave-N.hdf5), checkpoints
 (data/checkpoints/<preset>-N/) and evaluations, and its tables stage writes data/results/ablation_N.json: its main
@@ -31,6 +35,7 @@ from pathlib import Path
 from pivot_r.core.names import MODEL_NAMES, VARIATION_NAMES
 from pivot_r.core.command import recorded_command
 from pivot_r.core.io import write_json
+from pivot_r.core.outputs import ArgumentParser, one_line
 from pivot_r.core.config import DATA_DIR, RESULTS_DIR
 from pivot_r.dataset.waypoints import POLICIES
 
@@ -147,6 +152,50 @@ def unfinished_encoder(cfg: RunConfig) -> str | None:
     return None
 
 
+def check_settings(cfg: RunConfig) -> None:
+    """Every model's train --set settings against ModelConfig (an unknown key, a value it refuses), before any stage
+    runs: otherwise they fail at the train stage, after hours of collect and pretrain. ValueError."""
+    from pivot_r.training.train import check_settings as check_train_settings
+
+    for m in cfg.models:
+        try:
+            check_train_settings(cfg.preset, cfg.overrides_for(m))
+        except ValueError as e:
+            raise ValueError(f"train {m}: {e}") from None
+
+
+def changed_runs(cfg: RunConfig) -> list[str]:
+    """The trained models whose checkpoint this run's training would change: its preset, as this run's --set
+    settings make it, is not the one the checkpoint was trained with. Training would resume such a checkpoint in
+    place (a new budget of steps is a legal resume) and its evaluations, which name the checkpoint, could then
+    never resume: such a run needs its own --name. One line per model."""
+    from pivot_r.models import model_class
+    from pivot_r.models.config import ModelConfig
+    from pivot_r.training.checkpoint import load_checkpoint
+    from pivot_r.training.train import check_settings as check_train_settings
+
+    problems = []
+    for m in cfg.models:
+        path = cfg.ckpt(m)
+        if not path.is_file():
+            continue
+        try:
+            ck = load_checkpoint(path)  # checked against its digest, as everywhere a policy checkpoint is read
+            saved = ModelConfig.from_dict(ck["preset"]).to_dict()
+        except Exception:
+            continue  # a checkpoint that cannot be read: the train stage says why, in one line
+        new = check_train_settings(cfg.preset, cfg.overrides_for(m)).to_dict()
+        if new["use_primitive"] is None:  # what the model resolves it to, as its checkpoint records
+            new["use_primitive"] = model_class(m).default_use_primitive
+        differ = [k for k in new if k not in ("token_dim", "text_dim") and new[k] != saved.get(k)]
+        if differ:
+            detail = ", ".join(f"{k} {saved.get(k)!r} there, {new[k]!r} here" for k in differ)
+            problems.append(f"{path.parent} is trained with other settings ({detail}): a --set that changes a trained "
+                            "run needs its own --name (its own checkpoints and evaluations), or give the settings it "
+                            "was trained with")
+    return problems
+
+
 def commands(cfg: RunConfig) -> dict[str, list[list[str]]]:
     """The command lines of every stage, in order."""
     py = [*cfg.python, "-m"]
@@ -238,8 +287,8 @@ def write_tables(cfg: RunConfig, command: str) -> list[Path]:
 
 def main(argv=None) -> int:
     d = RunConfig()
-    p = argparse.ArgumentParser(prog="python -m pivot_r.pipeline", description=__doc__.split("\n\n")[0],
-                                formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split("\n\n", 1)[1])
+    p = ArgumentParser(prog="python -m pivot_r.pipeline", description=__doc__.split("\n\n")[0],
+                       formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split("\n\n", 1)[1])
     p.add_argument("--preset", default=d.preset, choices=["cpu", "smoke", "paper"])
     p.add_argument("--dataset", type=Path, default=None,
                    help="default data/miniwave.hdf5; with --name, data/miniwave-<name>.hdf5")
@@ -293,6 +342,10 @@ def main(argv=None) -> int:
                         variations=tuple(v for v in VARIATION_NAMES if v in args.variations), name=args.name,
                         model_overrides=tuple(args.model_overrides), waypoints=args.waypoints or "",
                         encoder=args.encoder)
+        check_settings(cfg)  # every --set, before any stage runs
+        changed = changed_runs(cfg) if "train" in args.stages else []
+        if changed:
+            raise ValueError(changed[0])
     except ValueError as e:
         p.error(str(e))
     command = recorded_command("pivot_r.pipeline", argv)
@@ -304,7 +357,11 @@ def main(argv=None) -> int:
             tables = [f"ablation_{cfg.name}.json"] if cfg.name else ["main_table.json", "generalization.json"]
             print(f"[pipeline] tables: {', '.join(str(RESULTS_DIR / t) for t in tables)}", flush=True)
             if not args.dry_run:
-                write_tables(cfg, command)
+                try:
+                    write_tables(cfg, command)
+                except ValueError as e:  # a damaged results.json, runs that one table cannot put together
+                    print(f"[pipeline] tables: {one_line(e)}", file=sys.stderr)
+                    return 1
             continue
         problem = unfinished_encoder(cfg) if stage == "train" and not args.dry_run else None
         if problem:

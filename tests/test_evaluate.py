@@ -255,18 +255,17 @@ def test_seeds_of_the_training_dataset_are_refused(small_dataset, tmp_path, caps
     with pytest.raises(EvaluationError, match="re-collected"):
         training_data(small_dataset, content_id="0" * 32)
     # a checkpoint names its dataset: the command line refuses the clash before it needs the model
-    import torch
+    from pivot_r.training.checkpoint import FORMAT, VERSION, save_checkpoint
 
     ckpt = tmp_path / "last.pt"
-    torch.save({"model": "pivot_r", "control_hz": 10.0,
-                "dataset": {"path": str(small_dataset), "content_id": data.content_id}}, ckpt)
+    save_checkpoint({"format": FORMAT, "version": VERSION, "model": "pivot_r", "control_hz": 10.0,
+                     "dataset": {"path": str(small_dataset), "content_id": data.content_id}}, ckpt)
     with pytest.raises(SystemExit) as exit_:
         main(["--ckpt", str(ckpt), "--levels", "1", "--skills", "pick", "--episodes", "1", "--seed", "3",
               "--out", str(tmp_path / "cli")])
     assert exit_.value.code == 2 and "holds (episode (level=1, skill=pick" in capsys.readouterr().err
-    torch.save({"model": "pivot_r"}, ckpt)
-    with pytest.raises(SystemExit):
-        main(["--ckpt", str(ckpt), "--out", str(tmp_path / "cli")])
+    save_checkpoint({"format": FORMAT, "version": VERSION, "model": "pivot_r"}, ckpt)
+    assert main(["--ckpt", str(ckpt), "--out", str(tmp_path / "cli")]) == 1
     assert "lacks control_hz, dataset" in capsys.readouterr().err
 
 
@@ -308,15 +307,23 @@ def test_a_log_of_another_run_is_refused(expert_run):
             evaluate(ExpertPolicy, out, **SMALL)
 
 
+def record(key: str = "1/pick/0", **changes) -> dict:
+    """A complete episode record (the fields summaries read, as EpisodeRunner writes them)."""
+    level, skill, episode = key.split("/")
+    return {"key": key, "level": int(level), "skill": skill, "episode": int(episode), "seed": 1, "success": True,
+            "steps": 10, "parser_failures": 0, "parser_errors": 0, "parser_error": None, "policy_privileged": False,
+            "ms": {"policy": [1.0], "sim": [1.0], "parser": [0.1]}, "policy_timings": {}, **changes}
+
+
 def test_a_torn_last_line_is_cut_off_and_a_damaged_one_refused(tmp_path):
     log = tmp_path / LOG_NAME
     header = EvalConfig(levels=(1,), episodes=1).identity("p")
     assert open_log(log, header) == {}
-    good = log.read_bytes() + b'{"key": "1/pick/0", "success": true}\n'
+    good = log.read_bytes() + json.dumps(record()).encode() + b"\n"
     log.write_bytes(good + b'{"key": "1/pla')          # a write cut off by a crash
     assert list(open_log(log, header)) == ["1/pick/0"]
     assert log.read_bytes() == good                    # the next record starts on its own line
-    log.write_bytes(good + b"garbage\n" + b'{"key": "1/place/0"}\n')
+    log.write_bytes(good + b"garbage\n" + json.dumps(record("1/place/0")).encode() + b"\n")
     with pytest.raises(EvaluationError, match="line 3 is not JSON"):
         read_log(log)
 

@@ -108,7 +108,7 @@ def test_the_perceived_target_reads_the_named_objects_keypoint(pick_cache):
     assert report["valid_frames"] > 0 and report["median_cm"] > 0
 
 
-def test_a_perceived_target_model_trains_and_is_not_privileged(pick_cache, tmp_path):
+def test_a_perceived_target_model_trains_and_is_not_privileged(pick_cache, tmp_path, capsys):
     from pivot_r.inputs import perceived as localiser
     from pivot_r.training import train as tr
     from pivot_r.evaluation.policy import PolicyRunner
@@ -122,9 +122,10 @@ def test_a_perceived_target_model_trains_and_is_not_privileged(pick_cache, tmp_p
     assert not runner.privileged and runner.model.stem.localiser_maps.abs().sum() > 0
     runner.observe({"rgb": np.zeros((64, 64, 3), np.uint8), "state": np.zeros(7, np.float32)})
     assert runner.batch("x", "close to the apple")["target_index"].tolist() == [localiser.OBJECTS.index("apple")]
-    with pytest.raises(ValueError, match="choose one"):
+    with pytest.raises(SystemExit) as exit_:  # one line, as every bad setting
         tr.main(["--model", "pivot_r", "--preset", "smoke", "--dry-run", "--set", "perceived_target=true",
                  "--set", "privileged_target=true"])
+    assert exit_.value.code == 2 and "choose one" in capsys.readouterr().err
 
 
 def test_perceived_objects_place_every_object_in_view_and_zero_the_rest():

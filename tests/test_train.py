@@ -176,12 +176,13 @@ def test_primitive_lag_shows_an_earlier_frames_primitive_and_is_seeded(data):
         PRESETS["cpu"].override(primitive_lag=-1)
 
 
-def test_the_perceived_target_refuses_an_encoder_without_keypoints(data):
+def test_the_perceived_target_refuses_an_encoder_without_keypoints(data, capsys):
     args = args_for(data, data["root"] / "no_keypoints", "--set", "perceived_target=true", steps=1)
     args[args.index(ENCODER)] = "openclip:ViT-B-32:random"
-    with pytest.raises(SystemExit, match="SimCLIP's keypoints"):
+    with pytest.raises(SystemExit) as exit_:
         tr.main(args)
-    assert not (data["root"] / "no_keypoints" / "last.pt").exists()
+    assert exit_.value.code == 2 and "SimCLIP's keypoints" in capsys.readouterr().err
+    assert not (data["root"] / "no_keypoints").exists()  # refused before any folder is made
 
 
 def test_training_with_primitive_lag_records_it(data):
@@ -211,21 +212,23 @@ def test_resume_continues_bit_for_bit(data):
     assert (halves / "last.pt").read_bytes() == before
 
 
-def test_refuses_to_overwrite_or_to_resume_a_different_run(data):
+def test_refuses_to_overwrite_or_to_resume_a_different_run(data, capsys):
     out = data["root"] / "guarded"
     tr.main(args_for(data, out, steps=2))
-    with pytest.raises(SystemExit, match="--resume"):
+    with pytest.raises(SystemExit) as exit_:
         tr.main(args_for(data, out, steps=2))
-    with pytest.raises(ValueError, match="bin_kind"):
-        tr.main(args_for(data, out, "--resume", "--bin-kind", "quantile", steps=3))
-    with pytest.raises(ValueError, match="model"):
-        tr.main(args_for(data, out, "--resume", model="rt1", steps=3))
-    with pytest.raises(ValueError, match="label_sigma"):
-        tr.main(args_for(data, out, "--resume", "--set", "label_sigma=0.02", steps=3))
+    assert exit_.value.code == 2 and "--resume" in capsys.readouterr().err
+    for extra, model, field in ((["--bin-kind", "quantile"], "pivot_r", "bin_kind"), ([], "rt1", "model"),
+                                (["--set", "label_sigma=0.02"], "pivot_r", "label_sigma")):
+        assert tr.main(args_for(data, out, "--resume", *extra, model=model, steps=3)) == 1
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and err[0].startswith("train: ") and field in err[0], err  # one line, no traceback
     # a checkpoint written before a preset field existed resumes: the field takes its default, the old behaviour
     ck = torch.load(out / "last.pt", weights_only=True)
     del ck["preset"]["label_sigma"]
-    torch.save(ck, out / "last.pt")
+    from pivot_r.training.checkpoint import save_checkpoint
+
+    save_checkpoint(ck, out / "last.pt")
     tr.main(args_for(data, out, "--resume", steps=3))
     assert torch.load(out / "last.pt", weights_only=True)["step"] == 3
 

@@ -180,6 +180,74 @@ def test_out_of_distribution_instructions(parser):
                                             "move down the water bottle", "release the water bottle"]
 
 
+# ------------------------------------------------------------------------------- negation and exclusion
+NEG = ("apple", "chips tube", "coffee mug", "cola can")
+
+
+@pytest.mark.parametrize("instruction, skill, target", [
+    ("do not pick up the apple, pick up the chips tube", "pick", "chips tube"),
+    ("leave the apple alone and pick up the coffee mug", "pick", "coffee mug"),
+    ("Don't grab the apple; grab the cola can instead.", "pick", "cola can"),
+    ("pick up the chips tube, not the apple", "pick", "chips tube"),
+    ("pick up the apple but not the cola can", "pick", "apple"),
+    ("pick up the chips tube rather than the apple", "pick", "chips tube"),
+    ("instead of the apple, pick up the mug", "pick", "coffee mug"),
+    ("pick up the mug without knocking over the apple", "pick", "coffee mug"),
+    ("stay away from the apple and grab the chips tube", "pick", "chips tube"),
+    ("Don't knock over the mug, pick up the apple", "pick", "apple"),       # nor is what not to do the skill
+    ("push the apple and not the mug to the left", "push_aside", "apple"),
+    ("Don't forget to pick up the apple.", "pick", "apple"),               # no negation of the apple
+    ("I don't need something to pour on my cereal; tip it over.", "knock_over", "milk carton"),  # "it" refers back
+])
+def test_what_the_instruction_says_not_to_act_on_is_never_the_target(instruction, skill, target):
+    task = ground(instruction, scene(*NEG, "milk carton"))[1]
+    assert (task.skill, task.target) == (skill, target)
+
+
+@pytest.mark.parametrize("instruction", ["pick up anything except the apple", "pick up anything but the apple",
+                                         "grab something other than the apple",
+                                         "pick up any object other than the apple"])
+def test_anything_except_x_is_the_one_other_object_or_no_answer(parser, instruction):
+    assert parser.resolve_target(instruction, scene("apple", "cola can")) == "cola can"
+    with pytest.raises(NoMatchingObject, match="say which one"):     # three others fit: which?
+        parser.resolve_target(instruction, scene(*NEG))
+
+
+@pytest.mark.parametrize("instruction, why", [
+    ("pick the apple and not the apple", "contradicts itself"),
+    ("pick up the apple and the cola can", "two targets"),
+    ("Pick up the apple, then the cola can.", "two targets"),
+    ("knock over the apple and the cola can too", "two targets"),
+    ("do not pick up the apple", "only what not to act on"),
+])
+def test_contradictions_and_two_targets_are_no_match_with_the_reason(parser, instruction, why):
+    with pytest.raises(NoMatchingObject, match=why):
+        parser.resolve_target(instruction, scene(*NEG))
+    parser.reset()
+    p = parser(Observation(instruction, scene(*NEG), None, np.zeros(7, np.float32)))
+    assert p.failed and p.primitive is None and why in p.note
+
+
+def test_an_excluded_phrase_that_fits_several_objects_excludes_them_all():
+    drinks = scene("water bottle", "juice bottle", "cola can")
+    assert ground("pick up a drink, not the bottle", drinks)[1].target == "cola can"
+
+
+def test_an_overlong_instruction_is_refused_at_once(parser):
+    import time
+
+    for text, why in (("pick up the apple " * 6000, "characters long"), (" ".join(["the apple"] * 45), "words long")):
+        t0 = time.perf_counter()
+        with pytest.raises(NoMatchingObject, match=why):
+            ground(text, scene(*NEG))
+        with pytest.raises(NoMatchingObject, match=why):
+            resolve(text, scene(*NEG))
+        assert time.perf_counter() - t0 < 0.5      # 100,000 characters once took 2-7 s a call
+        parser.reset()
+        assert why in parser(Observation(text, scene(*NEG), None, np.zeros(7, np.float32))).note
+    assert ground(("pick up the apple " + "please " * 40).strip(), scene(*NEG))[1].target == "apple"
+
+
 # ------------------------------------------------------------------------------- held-out phrasings
 def test_held_out_phrasings_from_the_fixture(parser):
     """Instructions written for this test (none in MiniWave's templates) on scenes drawn from the env."""

@@ -140,6 +140,52 @@ def test_non_string_replies():
         assert not rp.read_do_action(value, OBJECTS).ok
 
 
+class _Unprintable:
+    def __str__(self):
+        raise ValueError("no text here")
+
+    __repr__ = __str__
+
+
+class _NotText:
+    def __str__(self):
+        return 42
+
+
+def _deep(n: int) -> list:
+    value: list = []
+    for _ in range(n):
+        value = [value]
+    return value
+
+
+@pytest.mark.parametrize("reply, cause", [(_deep(10_000), "RecursionError"), (_Unprintable(), "ValueError"),
+                                          (_NotText(), "TypeError"), ({"do_action": _deep(10_000)}, "RecursionError")])
+def test_a_reply_that_cannot_be_read_as_text_is_unusable_not_an_exception(reply, cause):
+    """Issue 29 item 8: a 10,000-deep list, a __str__ that raises (or returns no string) is an unusable reply."""
+    got = rp.read_do_action(reply, OBJECTS)
+    assert not got.ok and "cannot be read as text" in got.reason and cause in got.reason
+    actions = rp.read_actions(reply, OBJECTS)
+    assert not actions.ok and "cannot be read as text" in actions.reason
+    assert rp.read_text(reply, "scene") is None
+    name, reason = rp.read_target(reply, OBJECTS)
+    assert name is None and "cannot be read as text" in reason
+    task = rp.read_new_task(reply, OBJECTS)
+    assert task.do_action is None and not task.actions and "cannot be read as text" in task.problems[0]
+    assert rp.match_target(reply, OBJECTS)[0] is None and not json_complete(reply)
+    assert isinstance(rp.to_primitive(reply, OBJECTS), str)   # a reason, not a primitive
+    _all_readers(reply)
+
+
+def test_a_str_subclass_reply_is_read_as_its_text():
+    class Shouty(str):
+        def __getitem__(self, key):
+            raise RuntimeError("sliced")
+
+    got = rp.read_do_action(Shouty('{"do_action": {"action": "clamp", "target": "apple"}}'), OBJECTS)
+    assert got.primitive == Primitive("grasp", "apple")
+
+
 def test_match_target_rules():
     assert rp.match_target("the red cola can", OBJECTS) == ("cola can", "")
     assert rp.match_target("Cola Can.", OBJECTS) == ("cola can", "")

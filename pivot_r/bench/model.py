@@ -17,7 +17,6 @@ RT-1 21 ms, BC-Z 12 ms).
 """
 from __future__ import annotations
 
-import argparse
 import statistics
 import time
 from pathlib import Path
@@ -25,6 +24,7 @@ from pathlib import Path
 import torch
 
 from pivot_r.core.io import write_json
+from pivot_r.core.outputs import ArgumentParser, check_output_file
 from pivot_r.core.command import recorded_command
 from pivot_r.core import config
 from pivot_r.core.provenance import cpu_description
@@ -148,7 +148,7 @@ def ratios(results: dict) -> dict:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m pivot_r.bench model")
+    p = ArgumentParser(prog="python -m pivot_r.bench model")
     p.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's own choice)")
     p.add_argument("--seconds", type=float, default=config.smoke_or(3.0, 0.2), help="time box per measurement")
     p.add_argument("--paper-train-batch", type=int, default=config.smoke_or(16, 2),
@@ -158,6 +158,16 @@ def main(argv=None) -> int:
                    help="training steps' autocast, as python -m pivot_r.train --precision (inference is fp32)")
     p.add_argument("--out", default=str(config.RESULTS_DIR / "bench_model.json"))
     args = p.parse_args(argv)
+    try:  # everything before the minutes of measuring, the output file included (it is rewritten: a result)
+        if args.threads is not None and args.threads < 1:
+            raise ValueError(f"--threads must be >= 1, not {args.threads}")
+        if not (args.seconds > 0 and args.seconds < float("inf")):
+            raise ValueError(f"--seconds must be a finite number > 0, not {args.seconds}")
+        if args.paper_train_batch < 1:
+            raise ValueError(f"--paper-train-batch must be >= 1, not {args.paper_train_batch}")
+        check_output_file(args.out, "--out", force=True, suffixes=(".json",))
+    except ValueError as e:
+        p.error(str(e))
     if args.threads:
         torch.set_num_threads(args.threads)
     from pivot_r.training.precision import resolve_precision

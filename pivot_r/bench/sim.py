@@ -4,7 +4,6 @@
 """
 from __future__ import annotations
 
-import argparse
 import os
 import tempfile
 import time
@@ -13,6 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from pivot_r.core.io import write_json
+from pivot_r.core.outputs import ArgumentParser, check_output_file
 from pivot_r.core import config
 from pivot_r.core.provenance import cpu_description
 
@@ -49,12 +49,24 @@ def demos_per_minute(workers: int, episodes: int, image_size: int = 224) -> dict
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m pivot_r.bench sim")
+    p = ArgumentParser(prog="python -m pivot_r.bench sim")
     p.add_argument("--steps", type=int, default=config.smoke_or(300, 40))
     p.add_argument("--episodes", type=int, default=config.smoke_or(16, 4))
     p.add_argument("--image-size", type=int, default=224)
     p.add_argument("--out", default=str(config.RESULTS_DIR / "bench_sim.json"))
     args = p.parse_args(argv)
+    try:  # everything before the minutes of measuring, the output file included (it is rewritten: a result)
+        if args.steps < 1 or args.episodes < 1:
+            raise ValueError(f"--steps and --episodes must be >= 1, not {args.steps} and {args.episodes}")
+        from pivot_r.sim.env import EnvConfig
+
+        try:
+            EnvConfig(image_size=args.image_size)
+        except ValueError as e:
+            raise ValueError(f"--image-size: {e}") from None
+        check_output_file(args.out, "--out", force=True, suffixes=(".json",))
+    except ValueError as e:
+        p.error(str(e))
 
     render = steps_per_second(True, args.steps, args.image_size)
     physics = steps_per_second(False, args.steps, args.image_size)

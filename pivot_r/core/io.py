@@ -48,6 +48,8 @@ def save_torch(obj, path) -> Path:
     tmp = folder / f".{path.name}.tmp"
     try:
         torch.save(obj, tmp)
+        with open(tmp, "rb") as f:  # on disk before the rename: a crash then leaves the old file, not a zeroed one
+            os.fsync(f.fileno())
         os.replace(tmp, path)
     finally:
         tmp.unlink(missing_ok=True)

@@ -85,6 +85,7 @@ RESULTS: tuple[Result, ...] = (
     Result("progress_agreement.json", "diagnostic", "the progress checks against the expert's primitive labels"),
     Result("observability.json", "diagnostic", "colours, light and target visibility in the policy camera"),
     Result("corruption.json", "diagnostic", "what reading does with damaged dataset files"),
+    Result("corruption_checkpoints.json", "diagnostic", "what loading does with damaged and foreign checkpoints"),
     Result("parsing.json", "diagnostic", "each parser's skill, target and primitive accuracy per level"),
     Result("encoder_probe.json", "diagnostic", "ridge probes from frozen tokens to object and gripper positions"),
     Result("encoder_probe_details.json", "diagnostic", "the probes per object, and on their own training frames"),

@@ -9,15 +9,16 @@ Each (level, skill, k) episode gets its own seed derived from --seed, so the sam
 demos whatever the number of workers or their scheduling. Failed demos are dropped and counted; the
 summary's last line is `kept=K attempted=A`.
 
-Safety: every argument is checked before anything starts; a lock (`<out>.lock`) refuses a second
-collector on the same --out; temporary files left by killed runs are removed; a worker that dies (killed
-for memory, say) has its episode retried once in a fresh worker, and a second death fails the run. The
-file is published only when complete and holding at least one demo (exit status 1 otherwise).
+Safety: every argument is checked before anything starts, --out and --summary-json included: an existing
+dataset is refused unless --force (checkpoints trained on it name its content, and could no longer be evaluated),
+and so is a level or skill named twice; a lock (`<out>.lock`) refuses a second collector on the same --out;
+temporary files left by killed runs are removed; a worker that dies (killed for memory, say) has its episode
+retried once in a fresh worker, and a second death fails the run. The file is published only when complete and
+holding at least one demo (exit status 1 otherwise). Bad input is one line on stderr, exit status 2.
 """
 from __future__ import annotations
 
 import argparse
-import fcntl
 import math
 import os
 import re
@@ -32,6 +33,8 @@ import numpy as np
 from tqdm import tqdm
 
 from pivot_r.core.io import write_json
+from pivot_r.core.outputs import ArgumentParser, OutputError, check_output_file, one_line
+from pivot_r.core.outputs import OutputLock as _OutputLock
 from pivot_r.sim.seeds import TRAINING_SEED_BASE, episode_seed
 from pivot_r.sim.skills import LEVELS, SKILLS, check_level, check_skill
 from pivot_r.sim.tasks import get_variation
@@ -90,35 +93,37 @@ def _finite(name: str, value) -> float:
     return value
 
 
-def check_out(out) -> Path:
-    """Refuse an --out that could only fail at the end of the run, when the demos would be lost."""
+def check_out(out, force: bool = False) -> Path:
+    """Refuse an --out that could only fail at the end of the run, when the demos would be lost, and an existing
+    dataset unless `force`: checkpoints trained on it name its content, and could no longer be evaluated."""
     out = Path(out)
     if out.is_dir():
-        raise ValueError(f"--out {out} is an existing directory; name a file inside it, e.g. {out / 'demos.hdf5'}")
-    if out.suffix.lower() not in OUT_SUFFIXES:
-        raise ValueError(f"--out must end in {' or '.join(OUT_SUFFIXES)}, not {str(out)!r}")
+        raise OutputError(f"--out {out} is an existing directory; name a file inside it, e.g. {out / 'demos.hdf5'}")
     # The parent may not exist yet (we create it), but its nearest existing ancestor must be a folder
     # we can write into.
-    ancestor = out.absolute().parent
-    while not ancestor.exists():
-        ancestor = ancestor.parent
-    if not ancestor.is_dir():
-        raise ValueError(f"--out {out}: cannot create its folder, {ancestor} is a file")
-    if not os.access(ancestor, os.W_OK | os.X_OK):
-        raise ValueError(f"--out {out}: folder {ancestor} is not writable")
-    return out
+    return check_output_file(out, "--out", force=force, suffixes=OUT_SUFFIXES,
+                             exists=" (a dataset: policies trained on it are evaluated against its content)")
+
+
+def _once(flag: str, values: list) -> None:
+    repeated = sorted({str(v) for v in values if values.count(v) > 1})
+    if repeated:
+        raise ValueError(f"{flag} names {', '.join(repeated)} more than once; give each once (a repeat runs the same "
+                         "seeds again: the same demos twice, in train and valid alike)")
 
 
 def check_arguments(levels, skills, episodes: int, variation: str, *, workers: int = 1, noise: float = 0.0,
                     noise_kind: str = "white", valid_fraction: float = 0.0, image_size: int = 224,
                     control_hz: float = 10.0, phrasing: str = "train", out=None, seed: int = 0,
-                    per_skill: dict[str, int] | None = None):
+                    per_skill: dict[str, int] | None = None, force: bool = False):
     """Raise ValueError, saying what is allowed, for any bad argument; return the checked levels and skills.
 
     Called before anything starts (no worker, no file), so a typo never costs a run.
     """
     levels = [check_level(int(lv)) for lv in levels]
     skills = [check_skill(s) for s in skills]
+    _once("--levels", levels)
+    _once("--skills", skills)
     get_variation(variation)
     if int(episodes) != episodes or episodes < 1:
         raise ValueError(f"--episodes-per-task must be an integer >= 1, not {episodes}")
@@ -149,7 +154,7 @@ def check_arguments(levels, skills, episodes: int, variation: str, *, workers: i
         except (TypeError, ValueError) as e:
             raise ValueError(f"{flag}: {e}") from None
     if out is not None:
-        check_out(out)
+        check_out(out, force)
     return levels, skills
 
 
@@ -165,51 +170,12 @@ def worker_count(requested: int, n_jobs: int) -> int:
 
 
 # ------------------------------------------------------------------------------------ the output file
-class OutputLock:
-    """An exclusive, non-blocking flock on `<out>.lock`, held for the whole run.
+class OutputLock(_OutputLock):
+    """An exclusive, non-blocking flock on `<out>.lock`, held for the whole run (`pivot_r.core.outputs.OutputLock`):
+    a second collector on the same --out is refused with a CollectError."""
 
-    The lock file is removed on release so a finished run leaves only its dataset. Removing a lock file
-    is safe only because `acquire` checks, once it holds the lock, that the path still names the file it
-    locked: otherwise it locked a file a previous holder had just unlinked, and it tries again.
-    """
-
-    def __init__(self, out: Path):
-        self.out = Path(out)
-        self.path = self.out.with_name(self.out.name + ".lock")
-        self.fd: int | None = None
-
-    def acquire(self) -> "OutputLock":
-        for _ in range(100):
-            fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
-            try:
-                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            except BlockingIOError:
-                os.close(fd)
-                raise CollectError(f"another collector is writing {self.out} (lock {self.path})") from None
-            try:
-                same = os.path.samestat(os.fstat(fd), os.stat(self.path))
-            except FileNotFoundError:
-                same = False
-            if same:
-                self.fd = fd
-                return self
-            os.close(fd)  # we locked a file that its holder unlinked on release: lock the new one
-        raise CollectError(f"could not take the lock {self.path}")
-
-    def release(self) -> None:
-        if self.fd is None:
-            return
-        try:
-            self.path.unlink(missing_ok=True)  # while still holding it: see the class docstring
-        finally:
-            os.close(self.fd)
-            self.fd = None
-
-    def __enter__(self):
-        return self.acquire()
-
-    def __exit__(self, *exc):
-        self.release()
+    error = CollectError
+    holder = "another collector"
 
 
 def remove_stale_temp_files(out: Path) -> int:
@@ -260,12 +226,12 @@ def run_jobs(jobs: list[Job], settings: dict, workers: int):
 def collect(levels, skills, episodes: int, seed: int, out: str | Path, workers: int = 1, image_size: int = 224,
             variation: str = "seen", phrasing: str = "train", noise: float = 0.0, valid_fraction: float = 0.1,
             progress: bool = True, control_hz: float = 10.0, per_skill: dict[str, int] | None = None,
-            noise_kind: str = "white") -> dict:
+            noise_kind: str = "white", force: bool = False) -> dict:
     """Collect and write the dataset; returns the summary (per skill / level attempted and kept).
 
-    Raises ValueError for a bad argument (before starting anything) and CollectError when the run cannot
-    finish (another collector holds `out`, a worker died twice, an episode raised). Nothing is written
-    then, nor when no episode succeeds (the summary says "written": False).
+    Raises ValueError for a bad argument (before starting anything), an existing `out` among them unless `force`,
+    and CollectError when the run cannot finish (another collector holds `out`, a worker died twice, an episode
+    raised). Nothing is written then, nor when no episode succeeds (the summary says "written": False).
     """
     from pivot_r.dataset.hdf5 import content_sha256
     from pivot_r.dataset.writer import DatasetWriter
@@ -274,7 +240,7 @@ def collect(levels, skills, episodes: int, seed: int, out: str | Path, workers: 
     levels, skills = check_arguments(levels, skills, episodes, variation, workers=workers, noise=noise,
                                      noise_kind=noise_kind, valid_fraction=valid_fraction, image_size=image_size,
                                      control_hz=control_hz, phrasing=phrasing, out=out, seed=seed,
-                                     per_skill=per_skill)
+                                     per_skill=per_skill, force=force)
     out = Path(out)
     jobs = make_jobs(levels, skills, episodes, seed, per_skill)
     workers = worker_count(workers, len(jobs))
@@ -293,6 +259,8 @@ def collect(levels, skills, episodes: int, seed: int, out: str | Path, workers: 
     t0 = time.time()
     out.parent.mkdir(parents=True, exist_ok=True)  # the lock file lives next to the dataset
     with OutputLock(out):
+        if out.exists() and not force:  # published by a collector that finished after the check above
+            raise CollectError(f"{out} was written by another collector meanwhile; pass --force to replace it")
         removed = remove_stale_temp_files(out)
         if removed:
             _say(f"removed {removed} temporary file(s) left next to {out} by killed runs")
@@ -373,8 +341,8 @@ def _interrupt(signum, frame):
 
 
 def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m pivot_r.collect", description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = ArgumentParser(prog="python -m pivot_r.collect", description=__doc__,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--levels", type=int, nargs="+", default=list(LEVELS))
     p.add_argument("--skills", nargs="+", default=["all"], help=f"'all' or some of: {' '.join(SKILLS)}")
     p.add_argument("--episodes-per-task", type=int, default=10, help="episodes per (level, skill)")
@@ -394,6 +362,9 @@ def _parser() -> argparse.ArgumentParser:
                         "to something (pivot_r.expert.demonstrator)")
     p.add_argument("--valid-fraction", type=float, default=0.1, help="share of demos in the valid mask, [0, 1)")
     p.add_argument("--summary-json", help="also write the summary here (e.g. data/results/expert_success.json)")
+    p.add_argument("--force", action="store_true",
+                   help="replace an existing --out (and --summary-json): checkpoints trained on the old dataset can "
+                        "then no longer be evaluated")
     return p
 
 
@@ -404,6 +375,8 @@ def parse_per_skill(items: list[str]) -> dict[str, int]:
         skill, sep, n = item.partition("=")
         if not sep or not n.strip().isdigit():
             raise ValueError(f"--episodes-per-skill takes SKILL=N with N a whole number, e.g. pick=200 (got {item!r})")
+        if skill.strip() in out:
+            raise ValueError(f"--episodes-per-skill names {skill.strip()} more than once; give each skill once")
         out[skill.strip()] = int(n)
     return out
 
@@ -417,9 +390,11 @@ def main(argv=None) -> int:
         check_arguments(args.levels, skills, args.episodes_per_task, args.variation, workers=args.workers,
                         noise=args.noise, noise_kind=args.noise_kind, valid_fraction=args.valid_fraction,
                         image_size=args.image_size, control_hz=args.control_hz, phrasing=args.phrasing, out=args.out,
-                        seed=args.seed, per_skill=per_skill)
+                        seed=args.seed, per_skill=per_skill, force=args.force)
         if args.summary_json and (Path(args.summary_json).is_dir() or Path(args.summary_json).suffix != ".json"):
             raise ValueError(f"--summary-json must name a .json file, not {args.summary_json!r}")
+        if args.summary_json:  # written after the run: checked now, so a bad path never costs the demos
+            check_output_file(args.summary_json, "--summary-json", force=args.force)
     except ValueError as e:
         p.error(str(e))
     # Ctrl-C and `kill` both clean up: no temporary file left, no workers left running. SIGINT is set
@@ -429,13 +404,17 @@ def main(argv=None) -> int:
     try:
         summary = collect(args.levels, skills, args.episodes_per_task, args.seed, args.out, args.workers,
                           args.image_size, args.variation, args.phrasing, args.noise, args.valid_fraction,
-                          control_hz=args.control_hz, per_skill=per_skill, noise_kind=args.noise_kind)
+                          control_hz=args.control_hz, per_skill=per_skill, noise_kind=args.noise_kind,
+                          force=args.force)
     except BaseException as e:  # collect() has cleaned up (no file, no worker) whatever ended it
         if _INTERRUPTED or isinstance(e, KeyboardInterrupt):
             print("interrupted: no dataset was written", file=sys.stderr)
             return 130
         if isinstance(e, PoolError):  # CollectError, or a worker that died twice
             print(f"collect: {e}: nothing was written", file=sys.stderr)
+            return 1
+        if isinstance(e, (ValueError, OSError)):  # a full disk, a folder removed under the run
+            print(f"collect: {one_line(e)}: nothing was written", file=sys.stderr)
             return 1
         raise
     if args.summary_json:

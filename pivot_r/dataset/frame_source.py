@@ -81,14 +81,18 @@ class HDF5Frames:
                 self._rgb.popitem(last=False)
         return _read_frames(where, self._rgb[name], indices, crc32)
 
-    def close(self) -> None:
-        self._rgb = OrderedDict()
-        if getattr(self, "_file", None) is not None and self._pid == os.getpid():
+    def close(self, _getpid=os.getpid) -> None:
+        """Close the file (in the process that opened it). Safe at interpreter exit, when __del__ may run after the
+        module's globals (os, OrderedDict) are gone: it uses none of them (os.getpid is bound at definition)."""
+        handles = getattr(self, "_rgb", None)
+        if handles is not None:
+            handles.clear()
+        f, self._file = getattr(self, "_file", None), None
+        if f is not None and getattr(self, "_pid", None) == _getpid():
             try:
-                self._file.close()
+                f.close()
             except Exception:
                 pass
-        self._file = None
 
     def __getstate__(self):  # picklable for spawned DataLoader workers: the handle is reopened there
         state = dict(self.__dict__)
@@ -96,4 +100,7 @@ class HDF5Frames:
         return state
 
     def __del__(self):
-        self.close()
+        try:
+            self.close()
+        except Exception:  # a destructor must not raise: at exit, h5py itself may be half torn down
+            pass

@@ -10,6 +10,8 @@ Layout (one HDF5 file, default data/cache/<dataset stem>.<encoder name>.h5):
         dataset_content_id, num_tokens, dim, num_demos, complete
 A cache names what it was computed from, and `CachedFrames` refuses (DatasetError) one computed from another
 encoder, another checkpoint or another collection of the dataset: stale features would train silently wrong.
+A feature cache at the path, current or stale, is derived data and is reused or rebuilt; any other file there (the
+training dataset itself, a text file) is never replaced: `check_cache_path` refuses it (OutputError) before any work.
 
 Building is resumable per demo: demos are written into a hidden partial file that is renamed into place when
 every demo is in, so an interrupted build never leaves a cache under the final name, and the next build
@@ -28,6 +30,7 @@ import h5py
 import numpy as np
 
 from pivot_r.core.config import DATA_DIR
+from pivot_r.core.outputs import OutputError, check_creatable
 from pivot_r.dataset.hdf5 import DatasetError, file_info, open_dataset
 from pivot_r.dataset.frame_source import HDF5Frames
 from pivot_r.encoders.base import ImageEncoder
@@ -41,8 +44,10 @@ def sanitise(name: str) -> str:
     return re.sub(r"[^A-Za-z0-9_.-]+", "_", name).strip("_") or "encoder"
 
 
-def default_path(dataset_path: str | Path, encoder: ImageEncoder) -> Path:
-    return DATA_DIR / "cache" / f"{Path(dataset_path).stem}.{sanitise(encoder.name)}.h5"
+def default_path(dataset_path: str | Path, encoder: ImageEncoder | None) -> Path:
+    """data/cache/<dataset stem>.<encoder name>.h5 (`<encoder>` literally when no encoder is given)."""
+    name = sanitise(encoder.name) if encoder is not None else "<encoder>"
+    return DATA_DIR / "cache" / f"{Path(dataset_path).stem}.{name}.h5"
 
 
 def content_id_of(dataset_path: str | Path) -> str:
@@ -53,6 +58,37 @@ def content_id_of(dataset_path: str | Path) -> str:
 def _attrs(encoder: ImageEncoder, content_id: str) -> dict:
     return {"format": FORMAT, "version": VERSION, "encoder": encoder.name, "checkpoint": encoder.checkpoint,
             "dataset_content_id": content_id, "num_tokens": encoder.num_tokens, "dim": encoder.dim}
+
+
+def is_feature_cache(path: str | Path) -> bool:
+    """Is the file at `path` a feature cache (of any dataset and encoder)? Its format attribute says."""
+    try:
+        with h5py.File(path, "r") as f:
+            fmt = f.attrs.get("format")
+    except (OSError, ValueError):
+        return False
+    return (fmt.decode() if isinstance(fmt, bytes) else fmt) == FORMAT
+
+
+def _refuse_foreign(out: Path, dataset_path: Path, flag: str) -> None:
+    if out.is_dir():
+        raise OutputError(f"{flag} {out} is an existing directory; name a file")
+    if not out.exists():
+        return
+    if dataset_path.exists() and os.path.samefile(out, dataset_path):
+        raise OutputError(f"{flag} {out} is the training dataset; a feature cache is a file of its own (default "
+                          f"{default_path(dataset_path, None)})")
+    if not is_feature_cache(out):
+        raise OutputError(f"{flag} {out} exists and is not a feature cache, so it is not replaced; name another "
+                          f"{flag} (or the default, without it), or move the file away")
+
+
+def check_cache_path(out_path: str | Path, dataset_path: str | Path, flag: str = "--cache") -> Path:
+    """Refuse, before any work, a cache path that could not be written or that names anything but a feature cache
+    (a feature cache there, of this dataset and encoder or stale, is reused or rebuilt)."""
+    out = Path(out_path)
+    _refuse_foreign(out, Path(dataset_path), flag)
+    return check_creatable(out, flag)
 
 
 @contextmanager
@@ -78,16 +114,19 @@ def build_cache(dataset_path: str | Path, encoder: ImageEncoder, out_path: str |
                 batch_size: int = 64, progress: bool = True, max_demos: int | None = None) -> Path:
     """Encode every frame of every demo (both demo splits) and write the cache; returns its path.
 
-    A complete, current cache at `out_path` is returned as it is. `max_demos` stops after that many demos
-    in all (the partial file stays, and the next call resumes it): for tests of resumption.
+    A complete, current cache at `out_path` is returned as it is, a stale one rebuilt; any other file there is
+    refused (OutputError), never replaced. `max_demos` stops after that many demos in all (the partial file stays,
+    and the next call resumes it): for tests of resumption.
     """
     from tqdm.auto import tqdm
 
     dataset_path = Path(dataset_path)
     out = Path(out_path) if out_path is not None else default_path(dataset_path, encoder)
+    check_cache_path(out, dataset_path, "cache path")  # before the lock file and any folder are made
     content_id, demos = _demo_lengths(dataset_path)
     want = _attrs(encoder, content_id)
     with _locked(out):
+        _refuse_foreign(out, dataset_path, "cache path")  # again under the lock: another process may have written it
         if out.exists() and _matches(out, want):
             return out
         partial = out.with_name(f".{out.name}.partial")

@@ -45,10 +45,10 @@ class PolicyModules:
         return {"action": (cfg.action_dim,), "scene": (1, cfg.num_tokens, cfg.token_width) if self.has_scene else None}
 
     def observe(self, obs: dict, info: dict) -> Snapshot:
-        from pivot_r.vlm import Observation
+        from pivot_r.vlm.base import observe
 
         self.runner.observe(obs)
-        observation = Observation.from_env(obs, info, self.states)
+        observation = observe(self.parser, obs, info, self.states)  # info only for a privileged parser
         self.states.append(obs["state"])
         return Snapshot(self.runner.history_now(), info["instruction"], observation)
 

@@ -24,18 +24,17 @@ class CheckpointFacts:
 
 
 def read_checkpoint(path) -> CheckpointFacts:
-    """The facts evaluation needs from a training checkpoint (contracts: `pivot_r.training.train`'s last.pt)."""
-    import torch
+    """The facts evaluation needs from a training checkpoint (contracts: `pivot_r.training.train`'s last.pt),
+    read through `load_checkpoint` (format, version and weight digest checked). Raises CheckpointError."""
+    from pivot_r.training.checkpoint import CheckpointError, load_checkpoint  # torch: only when a checkpoint is read
 
     path = Path(path)
-    if not path.is_file():
-        raise ValueError(f"--ckpt {path}: no such file (train one with `python -m pivot_r.train`)")
-    ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    ckpt = load_checkpoint(path, "cpu")
     missing = [k for k in ("model", "control_hz", "dataset") if k not in ckpt]
-    dataset = ckpt.get("dataset") or {}
+    dataset = ckpt.get("dataset") if isinstance(ckpt.get("dataset"), dict) else {}
     missing += [f"dataset.{k}" for k in ("path", "content_id") if k not in dataset]
     if missing:
-        raise ValueError(f"--ckpt {path} is not a pivot_r training checkpoint: it lacks {', '.join(missing)}")
+        raise CheckpointError(path, f"is not a pivot_r training checkpoint: it lacks {', '.join(missing)}")
     digest = hashlib.sha256()
     with open(path, "rb") as f:
         for block in iter(lambda: f.read(1 << 20), b""):

@@ -75,17 +75,22 @@ def write_replays(records: dict[str, dict], jobs: list[EpisodeJob], settings: di
 _INTERRUPTED = False
 
 
-def _parser_privileged(name: str) -> bool:
-    """From the parser's class, without building it (a language-model parser is slow to load)."""
+def _parser_privileged(name: str, records=()) -> bool:
+    """Whether the run's parser is labelled privileged: its class says so (read without building it: a
+    language-model parser is slow to load), or any episode record says the parser was handed the env's info
+    (or reached for the process's objects: `vlm.isolated`). The records decide what a parser received, so a
+    parser that made itself privileged during the run is labelled so."""
     from pivot_r.vlm import PARSERS
+    from pivot_r.vlm.base import is_privileged
 
     module, cls = PARSERS[name].split(":")
-    return bool(getattr(getattr(import_module(f"pivot_r.vlm.{module}"), cls), "privileged", False))
+    return is_privileged(getattr(import_module(f"pivot_r.vlm.{module}"), cls)) or any(
+        bool(r.get("parser_privileged")) for r in records)
 
 
 def evaluate(policy_factory: Callable, out, config: EvalConfig | None = None, *, policy_id: str | None = None,
              policy_name: str | None = None, dataset=None, dataset_content_id: str | None = None,
-             command: str | None = None, progress: bool = True, **overrides) -> dict:
+             command: str | None = None, progress: bool = True, force: bool = False, **overrides) -> dict:
     """Run (or resume) an evaluation into folder `out`; returns the summary, also written to out/results.json.
 
     policy_factory: builds the policy in each process (no arguments); it must pickle for workers > 1 (a
@@ -94,6 +99,8 @@ def evaluate(policy_factory: Callable, out, config: EvalConfig | None = None, *,
     config / overrides: an EvalConfig, or its fields as keywords (levels=, episodes=, parser=, ...).
     dataset: the policy's training dataset (optionally with the content_id the policy was trained on):
         episodes whose seeds it holds are refused with a ValueError before anything runs.
+    force: rewrite an out/results.json that summarises episodes this run does not ask for (a finished run of
+        more --episodes, or of other levels or skills); without it such a run is refused before anything is played.
     Raises ValueError for bad arguments, EvaluationError / PoolError when the run cannot go on.
     """
     cfg = replace(config or EvalConfig(), **overrides)
@@ -125,6 +132,12 @@ def evaluate(policy_factory: Callable, out, config: EvalConfig | None = None, *,
     threads_before = sys.modules["torch"].get_num_threads() if "torch" in sys.modules else None
     try:
         done = open_log(log, header)
+        check_results_file(out / RESULTS_NAME, jobs, force)
+        reseeded = [j for j in jobs if j.key in done and done[j.key]["seed"] != j.seed]
+        if reseeded:
+            job = reseeded[0]
+            raise EvaluationError(f"{log}: episode {job.key} is logged with seed {done[job.key]['seed']}, not its seed "
+                                  f"{job.seed}; the log is damaged (delete it to start over)")
         todo = [j for j in jobs if j.key not in done]
         workers = worker_count(cfg.workers, len(todo)) if todo else 0
         settings = {"image_size": cfg.image_size, "control_hz": cfg.control_hz, "parser": cfg.parser,
@@ -149,6 +162,7 @@ def evaluate(policy_factory: Callable, out, config: EvalConfig | None = None, *,
             raise EvaluationError(f"{len(missing)} episode(s) are missing from {log} after the run (first: "
                                   f"{missing[0]}); was the log edited while it ran?")
         records = [logged[j.key] for j in jobs]
+        parser_privileged = _parser_privileged(cfg.parser, records)  # what the parser received, episode by episode
         summary = summarize(records, cfg)
         finished = _finished_summary(out / RESULTS_NAME, summary, cfg.replays) if not todo else None
         if finished is not None:
@@ -179,6 +193,31 @@ def evaluate(policy_factory: Callable, out, config: EvalConfig | None = None, *,
         if threads_before is not None:
             sys.modules["torch"].set_num_threads(threads_before)
     return summary
+
+
+def check_results_file(path: Path, jobs: list[EpisodeJob], force: bool = False) -> None:
+    """Refuse (EvaluationError) to rewrite a results.json that summarises episodes these `jobs` do not include: a
+    rerun with fewer --episodes (or other levels or skills) over a finished log would otherwise replace a 120-episode
+    summary with an 8-episode one. A file that is no summary is refused too. `force` rewrites either."""
+    if force or not path.exists():
+        return
+    try:
+        previous = json.loads(path.read_text())
+        keys = (previous.get("outcomes") or {}).get("key")
+        if keys is None:  # written before summaries kept their episodes' outcomes
+            keys = [j.key for j in make_episode_jobs(previous["levels"], previous["skills"],
+                                                     previous["episodes_per_level"], previous["seed"])]
+    except (OSError, ValueError, TypeError, KeyError, AttributeError):
+        raise EvaluationError(f"{path} exists and is not an evaluation summary: pass --force to replace it, or "
+                              "choose another --out") from None
+    asked = {j.key for j in jobs}
+    extra = [k for k in keys if k not in asked]
+    if extra:
+        raise EvaluationError(
+            f"{path} summarises a finished run of {len(keys)} episodes (levels {previous.get('levels')}, "
+            f"{previous.get('episodes_per_level')} per level), {len(extra)} of which this run of {len(jobs)} does not "
+            f"ask for (first: {extra[0]}): rerun with its --levels, --skills and --episodes to see it, pass --force to "
+            "rewrite it with this run's episodes, or choose another --out")
 
 
 def _finished_summary(path: Path, summary: dict, replays: bool) -> dict | None:

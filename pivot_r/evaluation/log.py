@@ -1,6 +1,7 @@
 """The episode log `<out>/episodes.jsonl`: one JSON record per finished episode, appended under a lock and
 fsynced by the process that ran it, so a killed run loses only the episodes in flight. The first line is a
-header naming the policy and every setting that changes results; a log of another run is refused.
+header naming the policy and every setting that changes results; a log of another run is refused, and so is a log
+with a record that lacks what a summary reads (RECORD_FIELDS) or that repeats an episode with another outcome.
 """
 from __future__ import annotations
 
@@ -19,6 +20,11 @@ OUTCOME_KEYS = ("key", "level", "skill", "seed", "target", "direction", "success
                 "hand_offset_cm", "closest_cm", "still_steps", "final_yaw_deg")
 # Fields of an episode record that depend on the machine, not on the episode: left out of comparisons.
 TIMING_FIELDS = ("ms", "policy_timings", "seconds")
+# What every episode record holds (pivot_r.evaluation.runner writes them), with its type: what summaries, tables and
+# replays read. parser_error is None or the first error's text.
+RECORD_FIELDS = {"key": str, "level": int, "skill": str, "episode": int, "seed": int, "success": bool, "steps": int,
+                 "parser_failures": int, "parser_errors": int, "parser_error": (str, type(None)),
+                 "policy_privileged": bool, "ms": dict, "policy_timings": dict}
 
 
 class EvaluationError(PoolError):
@@ -41,14 +47,42 @@ def append_record(path, record: dict) -> None:
         os.close(fd)  # releases the flock
 
 
+def check_record(entry: dict, where: str) -> None:
+    """Refuse (EvaluationError, one line) an episode record that lacks a field a summary reads, holds one of another
+    type, or whose key is not its level/skill/episode."""
+    from pivot_r.evaluation.runner import TIMING_KEYS  # here: the runner imports this module
+
+    missing = [k for k in RECORD_FIELDS if k not in entry]
+    wrong = [k for k, kind in RECORD_FIELDS.items() if k in entry and
+             (not isinstance(entry[k], kind) or (kind is int and isinstance(entry[k], bool)))]
+    missing += [f"ms.{k}" for k in TIMING_KEYS if isinstance(entry.get("ms"), dict) and k not in entry["ms"]]
+    if missing or wrong:
+        detail = "; ".join(part for part in (f"lacks {', '.join(missing)}" if missing else "",
+                                             f"has a wrong type of {', '.join(wrong)}" if wrong else "") if part)
+        raise EvaluationError(f"{where} is not a complete episode record ({detail}); the log is damaged (delete it "
+                              "to start over)")
+    if entry["key"] != f"{entry['level']}/{entry['skill']}/{entry['episode']}":
+        raise EvaluationError(f"{where}: its key {entry['key']!r} is not its level/skill/episode "
+                              f"({entry['level']}/{entry['skill']}/{entry['episode']}); the log is damaged (delete it "
+                              "to start over)")
+
+
+def outcome(record: dict) -> dict:
+    """A record without what depends on the machine (TIMING_FIELDS): what two plays of an episode must agree on."""
+    return {k: v for k, v in record.items() if k not in TIMING_FIELDS}
+
+
 def read_log(path) -> tuple[dict | None, dict[str, dict], int]:
     """(header, records by episode key, bytes of complete lines). A torn last line (a write cut off by a
-    crash) is not counted; a damaged line before it is an error. A repeated episode keeps its first record."""
+    crash) is not counted; a damaged line before it is an error, and so is an incomplete record (`check_record`).
+    An episode logged twice with the same outcome (a worker that died after logging it, retried) keeps its first
+    record; twice with another outcome, the log is refused: which one is right cannot be told."""
     path = Path(path)
     if not path.exists():
         return None, {}, 0
     raw = path.read_bytes()
     header, records, good = None, {}, 0
+    first_line: dict[str, int] = {}
     lines = raw.split(b"\n")
     for number, line in enumerate(lines, 1):
         last = number == len(lines)  # the text after the final newline: empty, or a torn write
@@ -65,7 +99,17 @@ def read_log(path) -> tuple[dict | None, dict[str, dict], int]:
                 raise EvaluationError(f"{path}: its first line is not an evaluation log header")
             header = entry["header"]
         elif isinstance(entry, dict) and isinstance(entry.get("key"), str):
-            records.setdefault(entry["key"], entry)
+            check_record(entry, f"{path}: line {number}")
+            key = entry["key"]
+            if key not in records:
+                records[key], first_line[key] = entry, number
+            elif outcome(records[key]) != outcome(entry):
+                a, b = outcome(records[key]), outcome(entry)
+                differ = "; ".join(f"{k} {a.get(k)!r} then {b.get(k)!r}" for k in sorted(set(a) | set(b))
+                                   if a.get(k) != b.get(k))
+                raise EvaluationError(f"{path}: line {number} logs episode {key} again, with another outcome than "
+                                      f"line {first_line[key]} ({differ}); the log is damaged or two runs wrote it "
+                                      "(delete it to start over)")
         else:
             raise EvaluationError(f"{path}: line {number} is not an episode record; the log is damaged")
         good += len(line) + 1

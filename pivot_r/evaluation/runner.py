@@ -28,13 +28,14 @@ class EpisodeRunner:
 
     def __init__(self, settings: dict):
         from pivot_r.sim.env import MiniWaveEnv
-        from pivot_r.vlm import make_parser
+        from pivot_r.vlm.isolated import IsolatedParser
 
         self.settings = settings
         loosened = {"push_ready_m": settings["push_ready_m"]} if settings.get("push_ready_m") else {}
         self.env = MiniWaveEnv(image_size=settings["image_size"], control_hz=settings["control_hz"],
                                phrasing=settings["phrasing"], **loosened)
-        self.parser = make_parser(settings["parser"])
+        # on a thread of its own: the parser's call stack never holds this runner's frames (its env, its info)
+        self.parser = IsolatedParser(settings["parser"])
         self.policy = settings["policy_factory"]()
         self.privileged = bool(getattr(self.policy, "privileged", False))
         if self.privileged:
@@ -44,8 +45,6 @@ class EpisodeRunner:
             sys.modules["torch"].set_num_threads(threads)
 
     def run(self, job: EpisodeJob, record_qpos: bool = False) -> tuple[dict, list | None]:
-        from pivot_r.vlm import Observation
-
         env, parser, policy = self.env, self.parser, self.policy
         start = time.perf_counter()
         obs, info = env.reset(seed=job.seed, options={"level": job.level, "skill": job.skill,
@@ -65,7 +64,7 @@ class EpisodeRunner:
         while not done:
             t0 = time.perf_counter()
             try:
-                parse = parser(Observation.from_env(obs, info, history))
+                parse = parser.step(obs, info, history)  # the observation is built there: info only if privileged
                 failures += int(parse.failed)
                 if parse.primitive is not None:
                     text = parse.primitive.text
@@ -96,6 +95,8 @@ class EpisodeRunner:
             "instruction": info["instruction"], "target": info["target"], "direction": info["direction"],
             "success": bool(info["success"]), "steps": int(info["steps"]), "parser_failures": failures,
             "parser_errors": errors, "parser_error": first_error, "policy_privileged": self.privileged,
+            # from what the parser was handed (or reached for) this episode, not from its class
+            "parser_privileged": parser.privileged_episode,
             # where the episode got to (privileged progress, for the failure analysis of notebook 05)
             "final_primitive": info["primitive"].text, "furthest_primitive": int(furthest),
             "plan_length": len(info["plan"]),
@@ -109,4 +110,5 @@ class EpisodeRunner:
         return record, qpos
 
     def close(self) -> None:
+        self.parser.close()
         self.env.close()

@@ -85,7 +85,13 @@ def load_summary(run) -> dict:
     path = path / RESULTS_NAME if path.is_dir() else path
     if not path.is_file():
         raise ValueError(f"{run}: no evaluation results there (run `python -m pivot_r.evaluate --out {run}`)")
-    return json.loads(path.read_text())
+    try:
+        summary = json.loads(path.read_text())
+    except ValueError as e:
+        raise ValueError(f"{path}: not an evaluation summary ({e}); rerun its evaluation to rewrite it") from None
+    if not isinstance(summary, dict):
+        raise ValueError(f"{path}: not an evaluation summary (a JSON {type(summary).__name__}); rerun its evaluation")
+    return summary
 
 
 def restrict_levels(summary: Mapping, levels: Sequence[int]) -> dict:

@@ -15,7 +15,6 @@ Latency is the wall time of each parser call on this machine (p50 / p95). Result
 """
 from __future__ import annotations
 
-import argparse
 import json
 import time
 from dataclasses import dataclass
@@ -26,6 +25,7 @@ from tqdm.auto import tqdm
 
 from pivot_r.core.command import recorded_command
 from pivot_r.core.io import write_json
+from pivot_r.core.outputs import ArgumentParser, OutputError, check_output_file
 from pivot_r.sim.seeds import episode_seed
 from pivot_r.core.config import RESULTS_DIR, smoke_or
 from pivot_r.sim import skills as skill_registry
@@ -64,7 +64,7 @@ def _timed(parser, observation, latencies: list[float]):
 def instruction_accuracy(parser, env, level: int, cfg: ParseEvalConfig, latencies: list[float],
                          progress=None) -> dict:
     """Skill and target of the parser's first answer, over `cfg.episodes` held-out instructions."""
-    from pivot_r.vlm import Observation
+    from pivot_r.vlm.base import observe
 
     skill_ok = target_ok = 0
     examples = []
@@ -73,7 +73,7 @@ def instruction_accuracy(parser, env, level: int, cfg: ParseEvalConfig, latencie
         obs, info = env.reset(seed=seed, options={"level": level, "skill": skill, "phrasing": "test",
                                                   "variation": cfg.variation})
         parser.reset()
-        answer = _timed(parser, Observation.from_env(obs, info), latencies)
+        answer = _timed(parser, observe(parser, obs, info), latencies)  # info only for a privileged class
         task = answer.task
         s_ok = task is not None and task.skill == info["skill"]
         t_ok = task is not None and task.target == info["target"]
@@ -92,7 +92,7 @@ def primitive_accuracy(parser, env, level: int, cfg: ParseEvalConfig, latencies:
                        progress=None) -> dict:
     """Share of expert-rollout steps on which the parser's current primitive is the simulator's."""
     from pivot_r.expert.demonstrator import Expert
-    from pivot_r.vlm import Observation
+    from pivot_r.vlm.base import observe
 
     right = asked = 0
     for k in range(cfg.rollouts):
@@ -105,7 +105,7 @@ def primitive_accuracy(parser, env, level: int, cfg: ParseEvalConfig, latencies:
         history, done, step = [], False, 0
         while not done:
             if step % cfg.every == 0:
-                answer = _timed(parser, Observation.from_env(obs, info, history), latencies)
+                answer = _timed(parser, observe(parser, obs, info, history), latencies)
                 right += _same(answer.primitive, info["primitive"])
                 asked += 1
             history.append(obs["state"])
@@ -132,7 +132,7 @@ def measure(parser_name: str, cfg: ParseEvalConfig, progress: bool = True, **par
             row.update(primitive_accuracy(parser, env, level, cfg, latencies, bar))
             levels[str(level)] = row
     env.close()
-    return {"privileged": parser.privileged, "levels": levels,
+    return {"privileged": bool(parser.privileged or parser.received_info), "levels": levels,
             "latency_ms": {"p50": float(np.percentile(latencies, 50)), "p95": float(np.percentile(latencies, 95)),
                            "calls": len(latencies)},
             "failures": parser.failures, "calls": parser.calls,
@@ -141,11 +141,29 @@ def measure(parser_name: str, cfg: ParseEvalConfig, progress: bool = True, **par
                        "control_hz": cfg.control_hz, "phrasing": "test"}}
 
 
+def read_results(out: Path, force: bool = False) -> dict:
+    """The parsing.json at `out` that this measurement merges its entry into: {} when there is none (or with
+    `force`). Checked before any work, so a file that is not a parsing result is refused (OutputError) at once: a
+    JSON list, another tool's JSON (which would gain a "parsers" key), a damaged file."""
+    check_output_file(out, "--out", force=True, suffixes=(".json",))  # the folder can be written; a merge is allowed
+    if force or not out.exists():
+        return {}
+    try:
+        old = json.loads(out.read_text())
+    except (OSError, ValueError) as e:
+        raise OutputError(f"--out {out} cannot be read as JSON ({e}): pass --force to replace it, or choose "
+                          "another --out") from None
+    if not (isinstance(old, dict) and isinstance(old.get("parsers", {}), dict) and ("parsers" in old or not old)):
+        raise OutputError(f"--out {out} is not a parsing result (a JSON object with a \"parsers\" entry), so this "
+                          "parser's entry is not merged into it: pass --force to replace it, or choose another --out")
+    return old
+
+
 def main(argv=None) -> int:
     from pivot_r.vlm import PARSERS
 
     d = ParseEvalConfig()
-    p = argparse.ArgumentParser(prog="python -m pivot_r.parse", description=__doc__.split("\n\n")[0])
+    p = ArgumentParser(prog="python -m pivot_r.parse", description=__doc__.split("\n\n")[0])
     p.add_argument("--parser", required=True, choices=sorted(PARSERS))
     p.add_argument("--levels", type=int, nargs="+", default=list(d.levels), choices=skill_registry.LEVELS)
     p.add_argument("--episodes", type=int, default=d.episodes, help="held-out instructions per level")
@@ -157,15 +175,32 @@ def main(argv=None) -> int:
     p.add_argument("--model-dir", default=None, help="hf-vlm: a local transformers VLM directory")
     p.add_argument("--out", default=str(RESULTS_DIR / "parsing.json"),
                    help="results file; this parser's entry is replaced, other parsers' entries are kept")
+    p.add_argument("--force", action="store_true",
+                   help="replace an --out that is not a parsing result (another tool's JSON), instead of refusing it")
     args = p.parse_args(argv)
     if min(args.episodes, args.rollouts, args.every) < 1 or args.seed < 0:
         p.error("--episodes, --rollouts and --every must be >= 1 and --seed >= 0")
     if args.parser == "hf-vlm" and not args.model_dir:
         p.error("--parser hf-vlm needs --model-dir (a local transformers vision-language model directory)")
-    out = Path(args.out)
-    if out.is_dir():
-        p.error(f"--out {out} is a directory; name a .json file")
-    old = json.loads(out.read_text()) if out.exists() else {}  # read first: a corrupt file fails before the work
+    if args.model_dir and not Path(args.model_dir).is_dir():
+        p.error(f"--model-dir {args.model_dir}: no such directory")
+    if len(set(args.levels)) != len(args.levels):
+        p.error(f"--levels names a level more than once: {' '.join(map(str, args.levels))}")
+    from pivot_r.sim.env import EnvConfig
+    from pivot_r.sim.tasks import get_variation
+
+    try:  # the env's own rules, so a bad value fails now, not when the env is built
+        get_variation(args.variation)
+        try:
+            EnvConfig(control_hz=args.control_hz)
+        except ValueError as e:
+            raise ValueError(f"--control-hz: {e}") from None
+        out = Path(args.out)
+        if out.is_dir():
+            raise OutputError(f"--out {out} is a directory; name a .json file")
+        old = read_results(out, args.force)  # read first: a file that is no parsing result fails before the work
+    except ValueError as e:
+        p.error(str(e))
     cfg = ParseEvalConfig(tuple(args.levels), args.episodes, args.rollouts, args.every, args.seed, args.variation,
                           args.control_hz)
     kwargs = {"model_dir": args.model_dir} if args.model_dir else {}

@@ -86,6 +86,12 @@ class ModelConfig:
     checkpoint_every: int = 2000    # steps between last.pt writes (and at the end)
 
     def __post_init__(self):
+        self.validate()
+
+    def validate(self) -> "ModelConfig":
+        """Raise ValueError, naming the field and what it allows, for any value the models or the trainer cannot
+        run with; return the config. The one place the values are checked: every ModelConfig (a preset, a preset
+        changed by --set or --steps, a checkpoint's) is checked when made."""
         positive = ("scene_layers", "action_layers", "d_model", "heads", "history", "token_dim", "text_dim",
                     "num_tokens", "state_dim", "action_dim", "primitive_tokens", "bins", "warmup_steps",
                     "batch_size", "steps", "log_every", "eval_every", "val_batches", "checkpoint_every")
@@ -112,14 +118,15 @@ class ModelConfig:
                 raise ValueError(f"ModelConfig.{name} must be an integer in [0, {high}] (token_dim {self.token_dim}), "
                                  f"not {v!r}")
         for name in ("privileged_target", "perceived_target", "perceived_objects", "action_prompt",
-                     "waypoint_position"):
+                     "waypoint_position", "scene_residual"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"ModelConfig.{name} must be True or False, not {getattr(self, name)!r}")
         if self.privileged_target and self.perceived_target:
             raise ValueError("ModelConfig: privileged_target and perceived_target are two versions of one input; "
                              "choose one")
-        if self.use_primitive not in (None, True, False):
+        if not (self.use_primitive is None or isinstance(self.use_primitive, bool)):
             raise ValueError(f"ModelConfig.use_primitive must be None, True or False, not {self.use_primitive!r}")
+        return self
 
     @property
     def token_width(self) -> int:

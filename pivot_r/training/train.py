@@ -13,6 +13,11 @@ write metrics and checkpoints to --out (rank 0 only):
     metrics.json   the run's description, every row, per-epoch means and the best validation loss
     last.pt        resumable checkpoint (contracts: models); best.pt the lowest validation loss so far
 
+Safety: every argument and output is checked before any work (one line on stderr, exit status 2): the preset's
+fields as --set and the flags change them (ModelConfig.validate), the dataset, an --out that cannot be written or
+holds a last.pt (without --resume), and a --cache that names anything but a feature cache (the dataset itself, a
+text file: never replaced). A lock (`<out>/last.pt.lock`) refuses a second run on the same --out (exit status 1).
+
 Determinism: the data order is a function of (seed, epoch) through DistributedSampler, the dropout generator
 is re-seeded from (seed, step, rank) before every step and the learning rate is a function of the step, so
 `--resume` from last.pt continues exactly as the uninterrupted run would have (tests check bit equality).
@@ -33,13 +38,15 @@ import numpy as np
 import torch
 
 from pivot_r.core.config import smoke_or
-from pivot_r.core.io import save_torch, write_json
+from pivot_r.core.io import write_json
+from pivot_r.core.outputs import ArgumentParser, OutputBusy, OutputError, OutputLock, check_output_folder, one_line
 from pivot_r.dataset import waypoints as wp
 from pivot_r.inputs import perceived as localiser
 from pivot_r.models import MODELS, make_model, model_class
 from pivot_r.models.config import PRESETS, ModelConfig, get_preset
 from pivot_r.models.prompt import PromptEncoder
-from pivot_r.training.checkpoint import FORMAT, VERSION, _check_resume, load_checkpoint, resume_warning
+from pivot_r.training.checkpoint import (FORMAT, VERSION, CheckpointError, _check_resume, load_checkpoint,
+                                         resume_warning, save_checkpoint)
 from pivot_r.training.precision import autocast, resolve_precision
 
 CSV_FIELDS = ("step", "epoch", "lr", "loss", "loss_act", "loss_scene", "val_loss", "val_loss_act", "val_loss_scene",
@@ -203,6 +210,24 @@ def param_groups(model, weight_decay: float) -> list[dict]:
 
 
 def train(args) -> dict:
+    """One training run of the command line's arguments (`parser()`). Everything is checked first
+    (`check_arguments`); then the run holds its --out folder's lock (`<out>/last.pt.lock`, rank 0 under torchrun), so
+    a second run on the same folder is refused (OutputBusy) instead of interleaving its metrics and checkpoints with
+    this one's."""
+    check_arguments(args)
+    lock = None
+    if int(os.environ.get("RANK", "0")) == 0:
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        lock = OutputLock(out / "last.pt", holder="another training run").acquire()
+    try:
+        return _train(args)
+    finally:
+        if lock is not None:
+            lock.release()
+
+
+def _train(args) -> dict:
     from tqdm.auto import tqdm
 
     from pivot_r.encoders import make_image_encoder, make_text_encoder
@@ -214,18 +239,13 @@ def train(args) -> dict:
     precision = resolve_precision(args.precision, device)
     torch.set_num_threads(args.threads or max(1, _cores() // dist.world))
     cfg0 = _preset(args)
-    if cfg0.localises and args.image_encoder.split(":")[0] != "simclip":
-        # the localiser reads SimCLIP's keypoint channels; another encoder's last channels would be read as if
-        # they were keypoints, silently
-        raise SystemExit(f"perceived_target (on in the cpu preset) and perceived_objects read SimCLIP's "
-                         f"keypoints, which {args.image_encoder} has none of: use --image-encoder simclip, or --set "
-                         "perceived_target=false (and perceived_objects=false) for the paper's inputs")
     waypoints = args.waypoints or model_class(args.model).default_waypoints
     dataset_path = Path(args.dataset)
     out = Path(args.out)
     last = out / "last.pt"
     if last.exists() and not args.resume:  # every rank checks, so none is left waiting for the others
-        raise SystemExit(f"{last} exists: pass --resume to continue that run, or choose another --out")
+        # (checked again here, under the lock: a run on the same --out may have finished since check_arguments)
+        raise OutputError(f"{last} exists: pass --resume to continue that run, or choose another --out")
     if dist.main:
         out.mkdir(parents=True, exist_ok=True)
 
@@ -297,14 +317,14 @@ def train(args) -> dict:
     metrics = Metrics(out, description, step) if dist.main else None
 
     def checkpoint(path: Path) -> None:
-        save_torch({"format": FORMAT, "version": VERSION, **run, "preset_name": args.preset,
-                    "preset": cfg.to_dict(), "token_dim": cfg.token_dim, "text_dim": cfg.text_dim,
-                    "model_state": model.state_dict(), "tokenizer": model.tokenizer.state_dict(),
-                    "control_hz": meta["control_hz"], "world_size": dist.world, "step": step,
-                    "optimizer": optimizer.state_dict(),
-                    # no generator state: every step reseeds from (seed, step, rank), so a resumed run
-                    # draws what an unbroken one would (tests/test_train.py checks)
-                    "rng": {"seed": args.seed}, "best_val_loss": best}, path)
+        save_checkpoint({"format": FORMAT, "version": VERSION, **run, "preset_name": args.preset,
+                         "preset": cfg.to_dict(), "token_dim": cfg.token_dim, "text_dim": cfg.text_dim,
+                         "model_state": model.state_dict(), "tokenizer": model.tokenizer.state_dict(),
+                         "control_hz": meta["control_hz"], "world_size": dist.world, "step": step,
+                         "optimizer": optimizer.state_dict(),
+                         # no generator state: every step reseeds from (seed, step, rank), so a resumed run
+                         # draws what an unbroken one would (tests/test_train.py checks)
+                         "rng": {"seed": args.seed}, "best_val_loss": best}, path)
 
     def evaluate_and_save(final: bool) -> None:
         nonlocal best
@@ -376,10 +396,76 @@ def _cores() -> int:
 
 
 def _preset(args) -> ModelConfig:
-    cfg = get_preset(args.preset)
-    cfg = cfg.override(**dict(parse_setting(cfg, s) for s in args.set or []))
-    return cfg.override(steps=args.steps, batch_size=args.batch_size, lr=args.lr, bin_kind=args.bin_kind,
-                        use_primitive=args.use_primitive, token_dim=args.token_dim, text_dim=args.text_dim)
+    return preset_config(args.preset, args.set or (), steps=args.steps, batch_size=args.batch_size, lr=args.lr,
+                         bin_kind=args.bin_kind, use_primitive=args.use_primitive, token_dim=args.token_dim,
+                         text_dim=args.text_dim)
+
+
+def preset_config(preset: str, settings=(), **flags) -> ModelConfig:
+    """A run's ModelConfig: the preset, changed by its `--set KEY=VALUE` settings, then by the flags that name a
+    field (steps=, lr=, ...; None: not given). ValueError for an unknown preset or key, or for any value that
+    ModelConfig.validate refuses, naming the preset and what changed it (the pipeline checks its --set with this
+    before any stage runs)."""
+    cfg = get_preset(preset)
+    changes = dict(parse_setting(cfg, s) for s in settings)
+    try:
+        return cfg.override(**changes).override(**flags)
+    except ValueError as e:
+        given = [f"--set {s}" for s in settings] + [f"--{k.replace('_', '-')} {v}" for k, v in flags.items()
+                                                    if v is not None]
+        raise ValueError(f"{e} (preset {preset}{' with ' + ' '.join(given) if given else ''})") from None
+
+
+# ModelConfig fields that a real run takes from its encoders and its dataset: a --set of one could only fail later
+INPUT_FIELDS = ("token_dim", "text_dim", "num_tokens", "state_dim", "action_dim")
+
+
+def check_settings(preset: str, settings=()) -> ModelConfig:
+    """The preset changed by `--set KEY=VALUE` settings as a real run takes them: `preset_config`, and no setting of
+    a field the encoders and the dataset fix (INPUT_FIELDS). ValueError otherwise."""
+    fixed = [k for k in (str(s).partition("=")[0] for s in settings) if k in INPUT_FIELDS]
+    if fixed:
+        raise ValueError(f"--set {fixed[0]}: a real run takes {', '.join(INPUT_FIELDS)} from its encoders and "
+                         "dataset (a --dry-run takes --token-dim and --text-dim)")
+    return preset_config(preset, settings)
+
+
+def check_arguments(args) -> ModelConfig:
+    """Every argument of a real run and every output it will write, checked before any work (no folder made, no
+    encoder loaded, no cache built): ValueError (OutputError for an output) in one line. Returns the run's config.
+
+    Outputs: --out must be a folder this process can write, without a last.pt unless --resume; --cache (or the
+    default cache path) must be writable and hold nothing but a feature cache (`pivot_r.encoders.cache`)."""
+    from pivot_r.dataset.hdf5 import DatasetError
+    from pivot_r.encoders.cache import check_cache_path, default_path
+
+    check_settings(args.preset, args.set or ())
+    cfg = _preset(args)
+    if args.threads is not None and args.threads < 1:
+        raise ValueError(f"--threads must be >= 1, not {args.threads}")
+    if args.seed < 0:
+        raise ValueError(f"--seed must be >= 0, not {args.seed}")
+    if args.device == "cuda" and not torch.cuda.is_available():
+        raise ValueError("--device cuda was asked for, but torch sees no CUDA device")
+    if cfg.localises and args.image_encoder.split(":")[0] != "simclip":
+        # the localiser reads SimCLIP's keypoint channels; another encoder's last channels would be read as if
+        # they were keypoints, silently
+        raise ValueError(f"perceived_target (on in the cpu preset) and perceived_objects read SimCLIP's "
+                         f"keypoints, which {args.image_encoder} has none of: use --image-encoder simclip, or --set "
+                         "perceived_target=false (and perceived_objects=false) for the paper's inputs")
+    dataset = Path(args.dataset)
+    try:
+        dataset_meta(dataset)
+    except (DatasetError, OSError) as e:
+        raise ValueError(f"--dataset {e}") from None
+    out = check_output_folder(args.out, "--out")
+    if (out / "last.pt").exists() and not args.resume:
+        raise OutputError(f"{out / 'last.pt'} exists: pass --resume to continue that run, or choose another --out")
+    if args.cache:
+        check_cache_path(args.cache, dataset, "--cache")
+    else:
+        check_cache_path(default_path(dataset, None), dataset, "the default --cache")
+    return cfg
 
 
 def parse_setting(cfg: ModelConfig, text: str) -> tuple[str, object]:
@@ -415,8 +501,8 @@ def dry_run(args) -> int:
 
 
 def parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m pivot_r.train", description=__doc__.split("\n")[0],
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = ArgumentParser(prog="python -m pivot_r.train", description=__doc__.split("\n")[0],
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--model", default="pivot_r", choices=list(MODELS))
     p.add_argument("--preset", default=smoke_or("cpu", "smoke"), choices=list(PRESETS))
     p.add_argument("--waypoints", default=None, choices=list(wp.POLICIES),
@@ -450,15 +536,35 @@ def parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
-    args = parser().parse_args(argv)
+    """The command line. Bad arguments, a missing or foreign --dataset or --cache and an --out that cannot or may
+    not be written are one line with exit status 2, before any work; a run that cannot go on (another run holds
+    --out, a checkpoint that cannot be resumed) is one line with exit status 1."""
+    from pivot_r.dataset.hdf5 import DatasetError
+
+    p = parser()
+    args = p.parse_args(argv)
     if args.dry_run:
-        return dry_run(args)
+        try:
+            return dry_run(args)
+        except ValueError as e:
+            p.error(str(e))
     missing = [f"--{k}" for k in ("dataset", "out") if not getattr(args, k)]
     if missing:
-        parser().error(f"{' and '.join(missing)} required (unless --dry-run)")
+        p.error(f"{' and '.join(missing)} required (unless --dry-run)")
     if (args.token_dim or args.text_dim):
-        parser().error("--token-dim/--text-dim are for --dry-run; a real run takes them from the encoders")
-    result = train(args)
+        p.error("--token-dim/--text-dim are for --dry-run; a real run takes them from the encoders")
+    try:
+        check_arguments(args)
+    except ValueError as e:
+        p.error(str(e))
+    try:
+        result = train(args)
+    except CheckpointError as e:  # a damaged or foreign --resume checkpoint: one line, not a traceback
+        print(f"train: {e}", file=sys.stderr)
+        return 1
+    except (ValueError, OutputBusy, DatasetError, OSError) as e:  # the run cannot go on: one line, exit status 1
+        print(f"train: {one_line(e)}", file=sys.stderr)
+        return 1
     if int(os.environ.get("RANK", "0")) == 0:
         print(json.dumps(result))
     return 0

@@ -7,7 +7,9 @@
 
 The modules, one concept each (read a parser's module first; it names the others it uses):
 
-    base          Observation, Parse, TaskPlan, NoMatchingObject; PrimitiveParser counts failures
+    base          Observation, Parse, TaskPlan, NoMatchingObject; PrimitiveParser counts failures; `observe`,
+                  the one way a parser is shown a step (the env's info only for a privileged class)
+    isolated      the evaluation's parser on a thread of its own, and what a parser received or reached
     oracle        the privileged upper bound
     grounded      the grounded parser: read, ground, track
       phrases       the instruction's clauses and noun phrases
@@ -30,7 +32,7 @@ from __future__ import annotations
 
 from importlib import import_module
 
-from pivot_r.vlm.base import NoMatchingObject, Observation, Parse, PrimitiveParser, TaskPlan
+from pivot_r.vlm.base import NoMatchingObject, Observation, Parse, PrimitiveParser, TaskPlan, is_privileged, observe
 
 # name -> "module:class"; imported on demand so `oracle` never loads a language model
 PARSERS: dict[str, str] = {
@@ -49,4 +51,5 @@ def make_parser(name: str, **kwargs) -> PrimitiveParser:
     return getattr(import_module(f".{module}", __name__), cls)(**kwargs)
 
 
-__all__ = ["PARSERS", "make_parser", "NoMatchingObject", "Observation", "Parse", "PrimitiveParser", "TaskPlan"]
+__all__ = ["PARSERS", "make_parser", "NoMatchingObject", "Observation", "Parse", "PrimitiveParser", "TaskPlan",
+           "is_privileged", "observe"]

@@ -10,7 +10,8 @@ Three steps, each from what a robot could know:
      and the objects' positions, never the simulator's progress fields nor contacts.
 
 This module joins the three: `ground` reads and grounds an instruction into a `TaskPlan` (what "it" and
-"that" refer back to, what the gripper already holds, a wish read again when its phrase names nothing), and
+"that" refer back to, what the gripper already holds, a wish read again when its phrase names nothing, what
+the instruction says not to act on: "do not pick up the apple, ...", "anything except the mug"), and
 `GroundedParser` makes that plan once per episode and asks the tracker for the current primitive each step.
 Instructions outside the skills (a danger at the table's edge, "move X to the left" with no push) come out of
 `read` as a learned skill or a `NEW_TASK` composed of learned primitives, with the reason in `Parse.note`.
@@ -42,16 +43,17 @@ def ground(instruction: str, objects: Sequence[dict]) -> tuple[Reading, TaskPlan
     r = read(instruction, held)
     if r.skill in skills.DOOR_SKILLS:
         return r, TaskPlan(r.skill, "door", None, None, tuple(skills.plan(r.skill, "door")))
+    excluded = _excluded(r.excluded, scene_things)
     try:
-        target = _ground_phrase(r.target_phrase, scene_things, held if r.skill == "place" else [], r.context)
-    except NoMatchingObject:
-        if not r.wish:
+        target = _ground_target(instruction, r, scene_things, held if r.skill == "place" else [], excluded)
+    except NoMatchingObject as e:
+        if not r.wish or isinstance(e, _Settled):
             raise
         # a second reading after a failed one must be clearly meant
-        target = grounding.resolve(f"something {r.wish}", scene_things, meaning_min=WISH_MIN)
+        target = grounding.resolve(f"something {r.wish}", scene_things, exclude=excluded, meaning_min=WISH_MIN)
     second = None
     if r.skill == "move_near":
-        second = grounding.resolve(r.second_phrase, scene_things, exclude=(target,))
+        second = grounding.resolve(r.second_phrase, scene_things, exclude=(target, *excluded))
     if r.skill == NEW_TASK:
         plan = tuple(Primitive(p, target, d) for p, _, d in r.plan_names)
         return r, TaskPlan(NEW_TASK, target, None, r.direction, plan)
@@ -61,9 +63,62 @@ def ground(instruction: str, objects: Sequence[dict]) -> tuple[Reading, TaskPlan
     return r, TaskPlan(r.skill, target, second, direction, tuple(skills.plan(r.skill, target, second, direction)))
 
 
-def _ground_phrase(phrase: str | None, scene_things: list[Thing], held: list[str], context: str = "") -> str:
+class _Settled(NoMatchingObject):
+    """A final answer about what is excluded: no second reading of the instruction as a wish changes it."""
+
+
+# Words of a phrase that names no object in particular ("anything", "any object", "everything else").
+_ANY = INDEFINITE | GENERIC_NOUNS | frozenset({"everything", "else", "other", "others", "them", "objects", "things",
+                                              "items", "of", "the", "one", "ones"})
+
+
+def _excluded(phrases: Sequence[str], scene_things: list[Thing]) -> tuple[str, ...]:
+    """The objects the instruction says not to act on: each phrase resolved (all the objects an ambiguous one
+    fits); a phrase that names nothing here excludes nothing."""
+    out: list[str] = []
+    for phrase in phrases:
+        try:
+            out.append(grounding.resolve(phrase, scene_things))
+        except grounding.Ambiguous as e:
+            out += e.names
+        except NoMatchingObject:
+            pass
+    return tuple(dict.fromkeys(out))
+
+
+def _ground_target(instruction: str, r: Reading, scene_things: list[Thing], held: list[str],
+                   excluded: tuple[str, ...]) -> str:
+    """The target: never an object the instruction says not to act on. "Anything except X" is the one other
+    object, when exactly one is left; a phrase that means only an excluded object is a contradiction."""
+    phrase = r.target_phrase
+    if not excluded:
+        return _ground_phrase(phrase, scene_things, held, r.context)
+    if phrase and all(w in _ANY or w in STOPWORDS for w in tokens(phrase)):
+        rest = [t for t in scene_things if t.name not in excluded]
+        if len(rest) == 1:
+            return rest[0].name
+        raise _Settled(f"{instruction!r}: {phrase!r} other than {', '.join(excluded)} "
+                       + (f"fits {names_of(rest)}: say which one" if rest else "leaves nothing on the table"))
+    try:
+        alone = _ground_phrase(phrase, scene_things, held, r.context)
+    except NoMatchingObject:
+        alone = None   # e.g. ambiguous on its own: what is excluded may settle it
+    if alone is not None and alone not in excluded:
+        return alone
+    try:
+        return _ground_phrase(phrase, scene_things, held, r.context, exclude=excluded)
+    except NoMatchingObject:
+        if alone is None:
+            raise
+        raise _Settled(f"{instruction!r} contradicts itself: {phrase!r} is the {alone}, which it also says "
+                       "not to act on") from None
+
+
+def _ground_phrase(phrase: str | None, scene_things: list[Thing], held: list[str], context: str = "",
+                   exclude: Sequence[str] = ()) -> str:
     """The object a phrase names: what the gripper holds for "it" (place), else the phrase resolved, with the
-    rest of the instruction when the phrase refers back to it."""
+    rest of the instruction when the phrase refers back to it; never one of `exclude`."""
+    held = [h for h in held if h not in exclude]
     if phrase in (None, "", "it") or (held and phrase in ("them", "that", "this")):
         if len(held) == 1:
             return held[0]
@@ -86,7 +141,7 @@ def _ground_phrase(phrase: str | None, scene_things: list[Thing], held: list[str
     error = None
     for text in attempts:
         try:
-            return grounding.resolve(text, scene_things)
+            return grounding.resolve(text, scene_things, exclude=exclude)
         except NoMatchingObject as e:
             error = error or e
     raise error

@@ -30,8 +30,16 @@ from pivot_r.vlm import relations
 from pivot_r.vlm.base import NoMatchingObject
 from pivot_r.vlm.encoder import TextEncoder, default_encoder
 from pivot_r.vlm.expressions import Description, Relation, describe
-from pivot_r.vlm.lexicon import CATEGORY_WORDS, NOUN_SHAPES, catalogue_name_words
+from pivot_r.vlm.lexicon import CATEGORY_WORDS, NOUN_SHAPES, catalogue_name_words, too_long
 from pivot_r.vlm.things import Thing, has_shape, name_tokens, names_of, thing
+
+class Ambiguous(NoMatchingObject):
+    """A description that fits several objects equally well; `names` are the ones it fits."""
+
+    def __init__(self, message: str, names: Sequence[str] = ()):
+        super().__init__(message)
+        self.names = tuple(names)
+
 
 # Below this cosine a description by purpose fits nothing in the scene. Measured: MiniWave's own intent
 # phrases score their object >= 0.45 (they are its catalogue phrases or close to them), new wishes written for
@@ -115,7 +123,7 @@ def _resolve(d: Description, scene_things: list[Thing], exclude: Sequence[str], 
         ranked = sorted(cands, key=lambda t: -scores[t.name])
         if scores[ranked[0].name] - scores[ranked[1].name] >= 0.05:
             return ranked[0]
-    raise NoMatchingObject(f"{why} is ambiguous: it fits {names_of(cands)}")
+    raise Ambiguous(f"{why} is ambiguous: it fits {names_of(cands)}", [t.name for t in cands])
 
 
 def _by_name(d: Description, cands: list[Thing], scene_things: list[Thing], encoder: TextEncoder,
@@ -194,6 +202,8 @@ def resolve(phrase: str, objects: Sequence[dict] | Sequence[Thing], exclude: Seq
     a description by purpose must reach `meaning_min` cosine with the object's descriptions."""
     if not isinstance(phrase, str):
         raise ValueError(f"a referring expression is a string, not {type(phrase).__name__}")
+    if why := too_long(phrase, "description", slack=20):   # room for the context grounded.py adds
+        raise NoMatchingObject(why)
     scene_things = [o if isinstance(o, Thing) else thing(o) for o in objects]
     if not scene_things:
         raise NoMatchingObject(f"{phrase!r}: the table is empty")
@@ -203,4 +213,4 @@ def resolve(phrase: str, objects: Sequence[dict] | Sequence[Thing], exclude: Seq
     return _resolve(d, scene_things, exclude, 0, encoder or default_encoder(), meaning_min).name
 
 
-__all__ = ["resolve", "MEANING_MIN", "NoMatchingObject"]
+__all__ = ["resolve", "MEANING_MIN", "NoMatchingObject", "Ambiguous"]

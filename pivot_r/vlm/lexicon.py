@@ -16,6 +16,12 @@ from typing import Sequence
 
 from pivot_r.sim import objects as catalogue
 
+# The longest instruction or phrase the grammar reads: MiniWave's are under 100 characters and 20 words, and
+# MiniLM's time grows with the length (a 500-character one took seconds a call, a 100,000-character one 2-7 s).
+# A longer one is refused with the reason (`too_long`; the callers raise `NoMatchingObject`).
+MAX_TEXT_CHARS = 500
+MAX_TEXT_WORDS = 60
+
 # ------------------------------------------------------------------------------------------------ vocabulary
 COLOURS: dict[str, str] = {c: c for c in ("white", "pink", "red", "orange", "blue", "purple", "yellow", "green",
                                           "brown", "black", "grey", "silver", "gold")}
@@ -157,6 +163,19 @@ def tokens(text: str) -> list[str]:
     t = re.sub(r"(?<=[a-z])'s\b", " 's", t)
     t = re.sub(r"[-_/]", " ", t)
     return re.findall(r"[a-z0-9]+|'s|[.,;:!?]", t)
+
+
+def too_long(text: str, what: str = "instruction", slack: int = 0) -> str:
+    """Why `text` is too long to read ("" when it is not): over MAX_TEXT_CHARS characters or MAX_TEXT_WORDS words
+    (`slack` more words and 10x as many characters: room for what a reader adds to a phrase)."""
+    chars, words = MAX_TEXT_CHARS + 10 * slack, MAX_TEXT_WORDS + slack
+    if len(text) > chars:
+        size = f"{len(text)} characters long; at most {chars} are read"
+    elif len(found := [w for w in tokens(text) if w[0].isalnum()]) > words:
+        size = f"{len(found)} words long; at most {words} are read"
+    else:
+        return ""
+    return f"the {what} is {size} (it starts {text[:60]!r}...)"
 
 
 def singular(word: str, known: set[str] | frozenset[str]) -> str:

@@ -7,7 +7,12 @@ phrase begins ("pick *the glue* up for me"), unless that word belongs to the phr
 relation ("the one *that is further from you*", "the can *closest to* the apple").
 
 Places ("the far side of the table", the cabinet and its door) and pronouns are phrases too, marked as such:
-`reading.py` decides what each phrase is for, `py` which object it names.
+`reading.py` decides what each phrase is for, `grounding.py` which object it names.
+
+Negation and exclusion (`negations`): a phrase after "not", "never", "without", "avoid", "except", "instead
+of", "rather than", "other than", "anything but" ... in its clause, or in a clause "leave X alone", is one the
+instruction says *not* to act on ("do not pick up *the apple*, pick up the chips tube", "anything except *the
+apple*"). A negation inside a phrase's own relative clause ("the one that is not red") is the phrase's.
 """
 from __future__ import annotations
 
@@ -21,7 +26,7 @@ from pivot_r.vlm.lexicon import (CLAUSE_OPENERS, GENERIC_NOUNS, INDEFINITE, SIDE
 # Noun-phrase openers at the level of the sentence.
 # ("I spilled *my coffee*, hand me something to mop it up": of several, the phrase in the verb's clause is the one.)
 _NP_START = frozenset({"the", "a", "an", "something", "anything", "some", "whatever", "this", "those", "these",
-                       "what", "whichever", "my", "your", "its", "his", "her", "their"})
+                       "what", "whichever", "my", "your", "its", "his", "her", "their", "everything", "any"})
 # Noun phrases that are places, not objects ("the table", "the far side of the table", "your left").
 _PLACE_WORDS = frozenset({"table", "tabletop", "air", "floor", "ground", "counter", "surface", "side", "edge",
                           "end", "back", "front", "left", "right", "far", "robot", "gripper", "hand", "way",
@@ -71,6 +76,22 @@ _DESTINATIONS: tuple[tuple[str, ...], ...] = tuple(sorted((tuple(m.split()) for 
 
 # The cabinet and its door: a place to act on, not an object to ground (the door skills' cue, too).
 DOOR_WORDS = re.compile(r"\b(?:door|cabinet|cupboard|closet|wardrobe|cupboards|cabinets|doors|hatch|panel)\b")
+
+# Negation and exclusion cues: a phrase after one of these, in the same clause, is what not to act on.
+_NEGATIONS = frozenset({"not", "never", "neither", "nor", "without", "avoid", "avoiding", "ignore", "ignoring",
+                        "skip", "skipping", "except", "excluding", "exclude"})
+_NEGATION_PHRASES = (("instead", "of"), ("rather", "than"), ("other", "than"), ("apart", "from"), ("aside", "from"),
+                     ("except", "for"), ("stay", "away", "from"), ("keep", "away", "from"), ("stay", "clear", "of"),
+                     ("keep", "clear", "of"), ("steer", "clear", "of"), ("hands", "off"))
+# Exclusion words end a noun phrase wherever they stand ("anything | except the apple").
+_EXCLUSIONS = frozenset({"except", "excluding"}) | {m[0] for m in _NEGATION_PHRASES[:5]}
+# "not" / "never" before these negates no object: "don't forget the apple", "do not let the mug fall".
+_NOT_NEGATING = frozenset({"forget", "only", "just", "too", "hesitate", "fail", "miss", "let", "allow", "mind"})
+# "anything *but* the apple": "but" after one of these excludes (after anything else it only joins clauses).
+_BUT_EXCLUDES = frozenset({"anything", "everything", "something", "whatever", "all", "any", "one", "object", "objects",
+                           "thing", "things", "item", "items", "else"})
+# "leave the apple alone", "let the mug be": every phrase of such a clause is what not to touch.
+_LEAVE_ALONE = re.compile(r"\b(?:leave|let)\b.*\b(?:alone|be|untouched|where it is|as it is|in peace|in place)\b")
 
 
 @dataclass(frozen=True)
@@ -179,6 +200,10 @@ def _np_end(toks: list[str], i: int, b: int) -> int:
             return j
         if not relative and w in ("is", "are", "was", "were", "has", "have") and j > i + 1:
             return j          # "the gripper | is holding ...": a new clause, not part of the phrase
+        if not relative and (_exclusion_at(toks, j) or (w in ("not", "never") and j > i + 1)
+                             or (w == "without" and nxt.endswith("ing") and j > i + 1)):
+            return j          # "anything | except the apple", "the chips tube | not the apple", "the mug |
+            #                   without touching the apple" (but "a drink without any sugar" is one phrase)
         if relative and not indefinite and w in _MOTION_TAILS and prev not in _KEEPS_AWAY:
             return j          # "the one that is further to the left | away from you": the verb's tail again
         tail = w in _TAIL_START or _match(toks, j, _TAIL_PHRASES)
@@ -189,6 +214,54 @@ def _np_end(toks: list[str], i: int, b: int) -> int:
                 return j
         j += 1
     return b
+
+
+def _exclusion_at(toks: list[str], j: int) -> bool:
+    """Does an exclusion ("except", "excluding", "instead of", "rather than", "other than", ...) start at j?"""
+    return toks[j] in ("except", "excluding") or bool(_match(toks, j, _NEGATION_PHRASES[:5]))
+
+
+def _cue_at(toks: list[str], k: int, a: int) -> int:
+    """Length of the negation or exclusion cue at token k of the clause starting at a (0: none there)."""
+    n = _match(toks, k, _NEGATION_PHRASES)
+    if n:
+        return n
+    w = toks[k]
+    if w not in _NEGATIONS:
+        return 0
+    if w in ("not", "never") and (toks[k + 1:k + 2] and toks[k + 1] in _NOT_NEGATING
+                                  or k > a and toks[k - 1] in ("if", "why", "whether")):
+        return 0              # "don't forget the apple", "why not the mug"
+    return 1
+
+
+def negations(toks: list[str], chunks: Sequence[Chunk]) -> tuple[frozenset[int], list[tuple[int, int]]]:
+    """Which chunks (indices into `chunks`) the instruction says not to act on, and the token spans that say
+    so (each from its cue to the end of the last phrase it negates). A cue inside a phrase (its relative clause: "the one that
+    is not red") belongs to that phrase and negates nothing."""
+    inside = {k for c in chunks for k in range(c.start, c.end)}
+    negated: set[int] = set()
+    spans: list[tuple[int, int]] = []
+    for clause, (a, b) in enumerate(clauses(toks)):
+        cues = []
+        if a >= 2 and toks[a - 1] == "but" and toks[a - 2] in _BUT_EXCLUDES:
+            cues.append(a - 1)    # "pick up anything but | the apple"
+        if _LEAVE_ALONE.search(" ".join(toks[a:b])):
+            cues.append(next(k for k in range(a, b) if toks[k] in ("leave", "let")))
+        k = a
+        while k < b:
+            n = 0 if k in inside else _cue_at(toks, k, a)
+            if n:
+                cues.append(k)
+            k += max(n, 1)
+        if not cues:
+            continue
+        first = min(cues)
+        hit = {i for i, c in enumerate(chunks) if c.clause == clause and c.start > first and not c.place}
+        # what says so: from the cue to its last phrase ("not the mug", but not the "to the left" after it)
+        spans.append((max(first, a), max([chunks[i].end for i in hit] + [first + 1])))
+        negated |= hit
+    return frozenset(negated), spans
 
 
 def _side_of(toks: list[str], j: int, b: int) -> bool:

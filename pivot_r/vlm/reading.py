@@ -8,6 +8,11 @@ Instructions outside the skills get an honest answer (paper appendix, "new instr
 warning about an object at the table's edge becomes the learned skill "push it forward" (away from the edge),
 and "move X to the left" with no push becomes a new composition of learned primitives (close to, grasp, move
 up, push left, move down, release), read with skill `NEW_TASK` and the reason in `Reading.note`.
+
+What an instruction says not to act on (`phrases.negations`: "do not pick up the apple, ...", "leave the mug
+alone", "anything except the can") is no candidate for its target (`Reading.excluded`) and no cue for its skill;
+two objects for a one-object skill ("pick up the apple and the cola can") and an instruction that says only
+what not to do are `NoMatchingObject`, with the reason, as is one too long to read (`lexicon.too_long`).
 """
 from __future__ import annotations
 
@@ -20,8 +25,8 @@ import numpy as np
 from pivot_r.sim import skills
 from pivot_r.vlm.base import NoMatchingObject
 from pivot_r.vlm.encoder import default_encoder
-from pivot_r.vlm.lexicon import join_words, tokens
-from pivot_r.vlm.phrases import DOOR_WORDS, Chunk, chunk, clauses
+from pivot_r.vlm.lexicon import join_words, tokens, too_long
+from pivot_r.vlm.phrases import DOOR_WORDS, Chunk, chunk, clauses, negations
 
 NEW_TASK = "new task"   # the skill of a reading no MiniWave skill does: a plan composed of learned primitives
 
@@ -58,6 +63,7 @@ class Reading:
     plan_names: tuple[tuple[str, str, str | None], ...] = ()   # a new task's plan: (primitive, role, direction)
     context: str = ""       # the rest of the instruction: what "something for *that*" refers back to
     wish: str = ""          # the instruction as a wish, when its phrase may not be an object on the table
+    excluded: tuple[str, ...] = ()   # phrases it says not to act on ("not the apple", "anything except the mug")
 
 
 # A few words per skill about what it does, beside the registry's `does`: what the encoder compares with.
@@ -155,14 +161,33 @@ def read(instruction: str, held: Sequence[str] = ()) -> Reading:
     `held`: names of objects already off the table in the gripper (a cue for place)."""
     if not isinstance(instruction, str):
         raise ValueError(f"an instruction is a string, not {type(instruction).__name__} ({instruction!r})")
+    if why := too_long(instruction):
+        raise NoMatchingObject(why)
     if not tokens(instruction):
         raise NoMatchingObject(f"the instruction {instruction!r} has no words, so it refers to nothing")
     toks, chunks = chunk(instruction)
     text = " ".join(toks)
-    objects_np = [c for c in chunks if not c.place and not c.pronoun]
+    # What it says not to act on ("do not pick up the apple", "anything except the mug") is never the target.
+    negated_ids, negated_spans = negations(toks, chunks)
+    negated = {chunks[i] for i in negated_ids}
+    named = [c for c in chunks if not c.place and not c.pronoun]
+    it = next((c for c in chunks if c.pronoun and c not in negated), None)
+    back = [c for c in named if c in negated and it is not None and c.start < it.start]
+    if back and all(c in negated for c in named):
+        # "I don't need something fruity to drink; tip *it* over": what was negated was the need, and "it"
+        # refers back to the phrase, which is the target
+        negated.discard(back[-1])
+    objects_np = [c for c in named if c not in negated]
+    excluded = tuple(c.text for c in named if c in negated)
     masked = list(toks)
-    for c in objects_np:
+    for c in named:
         masked[c.start:c.end] = ["x"] + [""] * (c.end - c.start - 1)
+    if negated_spans:   # what not to do is no cue for what to do, when the instruction asks for something else
+        kept = list(masked)
+        for a, b in negated_spans:
+            kept[a:b] = [""] * (b - a)
+        if re.search(_ACTION_VERBS, " ".join(kept)):
+            masked = kept
     # idioms that look like cues: "go ahead and ..." is no motion forward
     masked_text = re.sub(r"\s+", " ", " ".join(masked)).strip()
     masked_text = re.sub(r"\b(?:go|goes|going) ahead\b", "", masked_text).strip()
@@ -170,7 +195,7 @@ def read(instruction: str, held: Sequence[str] = ()) -> Reading:
     front = re.search(_FRONT, masked_text) is not None
     # A destination: an object phrase after a marker, with the object to move (or "it") before it, and a verb
     # that moves things ("put A next to B"; "pick up the can next to the apple" is a relation instead).
-    things_or_it = [c for c in chunks if not c.place]
+    things_or_it = [c for c in chunks if not c.place and c not in negated]
     dest = [c for c in objects_np if c.after and any(o.start < c.start for o in things_or_it)]
     mover = re.search(_MOVERS, masked_text) is not None
     scores = _skill_scores(masked_text, text, direction, front, bool(dest) and mover, bool(held))
@@ -186,11 +211,12 @@ def read(instruction: str, held: Sequence[str] = ()) -> Reading:
                        f"new task: no skill moves an object to the {direction} without pushing it; composed from "
                        f"learned primitives (pick it up, push {direction}, put it down)",
                        (("close to", "t", None), ("grasp", "t", None), ("move up", "t", None),
-                        ("push", "t", direction), ("move down", "t", None), ("release", "t", None)))
+                        ("push", "t", direction), ("move down", "t", None), ("release", "t", None)),
+                       excluded=excluded)
     if max(scores[s] - 2.0 for s in skills.SKILLS) < 0.5 and _DANGER.search(text) and objects_np:
         return Reading("push_front", objects_np[0].text, None, None,
                        "new instruction: an object at the table's edge is a danger; read as the learned skill "
-                       "'push it forward', away from the edge")
+                       "'push it forward', away from the edge", excluded=excluded)
 
     if skill in skills.DOOR_SKILLS:
         return Reading(skill, None, note=note)
@@ -199,10 +225,13 @@ def read(instruction: str, held: Sequence[str] = ()) -> Reading:
         second = next((c for c in dest if c is not first), None)
         if first is None or second is None:
             raise NoMatchingObject(f"{instruction!r}: found no second object to move the first one near")
-        return Reading(skill, first.text, second.text, None, note)
+        return Reading(skill, first.text, second.text, None, note, excluded=excluded)
     if not objects_np:   # "I'm thirsty": the whole instruction says what is wanted
         if skill == "place" and held:
-            return Reading(skill, "it", None, None, note)
+            return Reading(skill, "it", None, None, note, excluded=excluded)
+        if excluded:
+            raise NoMatchingObject(f"{instruction!r} says only what not to act on ({', '.join(excluded)}), not "
+                                   "what to act on")
         return Reading(skill, f"something {_intent_text(toks)}", None, direction if skill == "push_aside" else None,
                        note)
     # Of several object phrases, the one in a clause with an action verb ("I spilled my coffee, *hand me
@@ -210,6 +239,10 @@ def read(instruction: str, held: Sequence[str] = ()) -> Reading:
     # apple"), so the phrase runs on through it.
     acting = {c.clause for c in chunks if re.search(_ACTION_VERBS, " ".join(toks[_clause_start(toks, c):c.start]))}
     first = next((c for c in objects_np if c.clause in acting), objects_np[0])
+    other = next((c for c in objects_np if c is not first and _coordinated(toks, first, c)), None)
+    if other is not None:   # "pick up the apple and the cola can": which one? Not simply the first
+        raise NoMatchingObject(f"{instruction!r} names two targets, {first.text!r} and {other.text!r}, and "
+                               f"{skill} acts on one object at a time: say which one")
     # A phrase that no action verb governs is what the sentence is about, not necessarily an object on the
     # table ("*my coffee* needs a splash of something", "*the puppy* wants to play"), and an indefinite one may
     # be an activity ("I'm going for *a jog*"): if it names nothing there, the whole instruction is read as a
@@ -217,13 +250,28 @@ def read(instruction: str, held: Sequence[str] = ()) -> Reading:
     definite = bool(first.words) and first.words[0] in ("the", "this", "that", "these", "those")
     wish = "" if first.clause in acting and definite else _intent_text(toks)
     phrase = first.text
-    nxt = next((c for c in chunks if c.start >= first.end and c.after), None)
+    nxt = next((c for c in chunks if c.start >= first.end and c.after and c not in negated), None)
     if nxt is not None and not nxt.place and nxt.after not in ("to", "toward", "towards", "with"):
         phrase = join_words(toks[first.start:nxt.end])
     context = join_words([w for k, w in enumerate(toks) if not first.start <= k < first.end
                                and w not in ".,;:!?"])
     return Reading(skill, phrase, None, direction if skill == "push_aside" else None, note, context=context,
-                   wish=wish)
+                   wish=wish, excluded=excluded)
+
+
+# What may follow the second of two coordinated objects in its clause ("and the cola can *too*").
+_COORDINATION_TAIL = frozenset({"too", "also", "as", "well", "please", "both", "together", "at", "once", "now",
+                                ".", "!", "?"})
+
+
+def _coordinated(toks: list[str], first: Chunk, c: Chunk) -> bool:
+    """Is `c` a second object joined to `first` ("pick up the apple *and the cola can*", "..., then the mug"):
+    the clause right after first's, opened by "and" / "then" / a comma, is `c` and nothing more?"""
+    spans = clauses(toks)
+    a, b = spans[c.clause]
+    return (c.clause == first.clause + 1 and c.start == a and not c.after and a > 0
+            and toks[a - 1] in ("and", "then", ",") and first.end == spans[first.clause][1]
+            and all(w in _COORDINATION_TAIL for w in toks[c.end:b]))
 
 
 def _clause_start(toks: list[str], c: Chunk) -> int:

@@ -20,7 +20,7 @@ from typing import Any, Sequence
 from pivot_r.core import primitives as prims
 from pivot_r.core.primitives import DIRECTIONAL, Primitive
 from pivot_r.vlm.reply_actions import plain_words, read_action, split_direction
-from pivot_r.vlm.reply_json import MAX_DEPTH, clip, find_key, load_json, norm_key, strings
+from pivot_r.vlm.reply_json import MAX_DEPTH, as_text, clip, find_key, load_json, norm_key, strings
 from pivot_r.vlm.reply_targets import DOOR, match_target
 
 # Keys a round's answer may sit under (compared lower-case, letters only).
@@ -140,7 +140,9 @@ def _sentences(text: str) -> list[str]:
 
 def read_do_action(reply: Any, objects: Sequence[Any], default_target: str | None = None) -> Reply:
     """Round 3's answer (`{"do_action": {"action", "target"}}`) as a primitive, or why it is unusable."""
-    text = clip(reply)
+    text, why = as_text(reply)
+    if why:
+        return Reply(None, why)
     data = load_json(text)
     items: list[Any] = []
     if data is not None:
@@ -163,7 +165,9 @@ def read_do_action(reply: Any, objects: Sequence[Any], default_target: str | Non
 
 def read_actions(reply: Any, objects: Sequence[Any]) -> Actions:
     """Round 2's answer (`{"actions": [...]}`) as a plan. A step that says 'it' acts on the step before's target."""
-    text = clip(reply)
+    text, why = as_text(reply)
+    if why:
+        return Actions((), (why,))
     data = load_json(text)
     steps: list[Any] = []
     if data is not None:
@@ -206,7 +210,9 @@ def read_text(reply: Any, key: str) -> str | None:
 
 def read_target(reply: Any, objects: Sequence[Any]) -> tuple[str | None, str]:
     """The object a `target_prompt` reply names: (name, "") or (None, reason), 'none' included."""
-    text = clip(reply)
+    text, why = as_text(reply)
+    if why:
+        return None, why
     data = load_json(text)
     said: Any = None
     if data is not None:
@@ -219,7 +225,9 @@ def read_target(reply: Any, objects: Sequence[Any]) -> tuple[str | None, str]:
 
 def read_new_task(reply: Any, objects: Sequence[Any]) -> NewTask:
     """The new-task prompt's answer: instruction, actions, do_action (the first action when it is missing)."""
-    text = clip(reply)
+    text, why = as_text(reply)
+    if why:
+        return NewTask(None, (), None, (why,))
     instruction = read_text(text, "instruction") if load_json(text) is not None else None
     actions = read_actions(text, objects)
     problems = list(actions.problems)

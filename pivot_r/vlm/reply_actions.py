@@ -13,6 +13,7 @@ from typing import Any
 
 from pivot_r.core import primitives as prims
 from pivot_r.core.primitives import DIRECTIONAL, DIRECTIONS
+from pivot_r.vlm.reply_json import as_text
 
 # Action words models use that `pivot_r.core.primitives.SYNONYMS` lacks (the paper's menu has "screw"; phrases
 # about the gripper itself must not read as the door primitives "open"/"close").
@@ -49,7 +50,7 @@ _FILLER = re.compile(r"^(?:(?:step\s*)?\d+\s*|then |now |next |first |finally |i
 
 def plain_words(text: Any) -> str:
     """Lower case, possessives and punctuation gone, single spaces."""
-    t = str(text).lower().replace("'s ", " ").replace("_", " ").replace("-", " ")
+    t = as_text(text)[0].lower().replace("'s ", " ").replace("_", " ").replace("-", " ")
     return re.sub(r"\s+", " ", re.sub(r"[^a-z0-9 ]+", " ", t)).strip()
 
 

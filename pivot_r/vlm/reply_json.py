@@ -23,10 +23,23 @@ _LEADING_KEY = re.compile(r"""["'][A-Za-z_][A-Za-z_ ]{0,40}["']\s*:""")   # quot
 _FENCE = re.compile(r"```[A-Za-z]*[ \t]*\n?(.*?)(?:```|\Z)", re.S)
 
 
+def as_text(reply: Any) -> tuple[str, str]:
+    """(the reply as text cut at MAX_CHARS, "") or ("", why not): a reply that cannot be written as text (a
+    `__str__` that raises, a list nested too deep to print) is an unusable reply, never an exception."""
+    if reply is None:
+        return "", ""
+    try:
+        text = reply if isinstance(reply, str) else str(reply)
+        if not isinstance(text, str):
+            raise TypeError(f"__str__ returned {type(text).__name__}")
+        return str.__str__(text)[:MAX_CHARS], ""   # a plain str: no subclass's own slicing
+    except Exception as e:   # RecursionError for a 10,000-deep list; whatever a __str__ raises
+        return "", f"the reply cannot be read as text ({type(e).__name__} from a {type(reply).__name__})"
+
+
 def clip(reply: Any) -> str:
-    """A reply as text, cut at MAX_CHARS."""
-    text = reply if isinstance(reply, str) else ("" if reply is None else str(reply))
-    return text[:MAX_CHARS]
+    """A reply as text, cut at MAX_CHARS ("" when it cannot be read as text: `as_text` says why)."""
+    return as_text(reply)[0]
 
 
 def _decode(chunk: str) -> Any:
@@ -113,7 +126,7 @@ def json_complete(text: str) -> bool:
     finished its JSON has nothing more to say that the reader wants.) Quotes are tracked, so braces inside
     strings do not count."""
     depth, in_string, escaped, opened = 0, False, False, False
-    for ch in text[:MAX_CHARS]:
+    for ch in clip(text):
         if in_string:
             escaped, in_string = (False, True) if escaped else (ch == "\\", ch != '"')
         elif ch == '"':

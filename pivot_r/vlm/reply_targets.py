@@ -15,6 +15,7 @@ from typing import Any, Sequence
 
 from pivot_r.sim import objects as catalog
 from pivot_r.vlm.reply_actions import plain_words
+from pivot_r.vlm.reply_json import as_text
 
 DOOR, HANDLE = "door", "door handle"
 
@@ -92,7 +93,7 @@ def match_target(text: Any, objects: Sequence[Any], default: str | None = None) 
     t = re.sub(r"^(?:(?:the|a|an|to|towards?|on|onto|at|of|with|over|near|target|object)\s+)+", "",
                plain_words(text)[:200]).strip()
     if not t or t in GENERIC:
-        return (default, "") if default else (None, f"the target {str(text)[:60]!r} names no object")
+        return (default, "") if default else (None, f"the target {as_text(text)[0][:60]!r} names no object")
     if t in NONE_WORDS:
         return None, "the reply names no object"
     cands = _candidates(objects)
@@ -111,4 +112,4 @@ def match_target(text: Any, objects: Sequence[Any], default: str | None = None) 
     if close:
         return phrases[close[0]], ""
     why = "could mean several objects" if scored and scored[0][0] >= 2 else "matches no object"
-    return None, f"the target {str(text)[:60]!r} {why} (scene: {', '.join(names) or 'no objects'}, door, door handle)"
+    return None, f"the target {as_text(text)[0][:60]!r} {why} (scene: {', '.join(names) or 'no objects'}, door, door handle)"

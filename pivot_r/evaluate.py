@@ -99,6 +99,13 @@ def _arg_parser() -> argparse.ArgumentParser:
     p.add_argument("--push-ready-cm", type=float,
                    help="a diagnostic: close to (push) completes, and the oracle names the push, with the hand this "
                         "close to the push's line and height instead of the expert's 0.8 cm (tables refuse it)")
+    p.add_argument("--executor", choices=["sync", "ahe"], default="sync",
+                   help="sync: parser, scene and action module at every step; ahe: each at its own rate, on the "
+                        "simulated clock (pivot_r.evaluation.ahe)")
+    p.add_argument("--rates", type=float, nargs=3, metavar=("PARSER", "SCENE", "ACTION"),
+                   help="with --executor ahe: the modules' rates in Hz (default 1, 3.33 and the control rate)")
+    p.add_argument("--parser-latency-ms", type=float,
+                   help="with --executor ahe: the latency charged to the parser (default: its measured one)")
     p.add_argument("--workers", type=int, default=1, help="worker processes (capped at the episodes and the cores)")
     p.add_argument("--out", required=True, help="folder for episodes.jsonl, results.json and replays")
     p.add_argument("--replays", action="store_true", help="MeshCat HTML replays of one success and one failure")
@@ -167,11 +174,14 @@ def main(argv=None) -> int:
         check_output_folder(args.out, "--out")  # a file, or a folder that cannot be written: refused now
         factory, kwargs, data = _resolve(args)
         seed, phrasing = _seed_and_phrasing(args, data)
+        hz = kwargs["control_hz"]  # the action module's rate under --executor ahe
         config = EvalConfig(levels=tuple(args.levels), skills=tuple(skills), episodes=args.episodes,
                             parser=args.parser, variation=args.variation, seed=seed, workers=args.workers,
                             control_hz=kwargs.pop("control_hz"), image_size=kwargs.pop("image_size"),
                             phrasing=phrasing, replays=args.replays, training_seeds=args.training_seeds,
-                            push_ready_m=None if args.push_ready_cm is None else args.push_ready_cm / 100)
+                            push_ready_m=None if args.push_ready_cm is None else args.push_ready_cm / 100,
+                            executor=args.executor, parser_latency_ms=args.parser_latency_ms,
+                            rates=tuple(args.rates) if args.rates else (1.0, 10.0 / 3.0, hz))
         if data is not None:  # checked here too, so a clash is a usage error (exit 2) before anything starts
             check_seeds(make_episode_jobs(config.levels, config.skills, config.episodes, config.seed), data, config)
         if args.ckpt:  # fail now, not in every worker, when the runtime policy is missing

@@ -184,3 +184,32 @@ def test_the_bench_times_both_modes_in_one_run(tmp_path):
     assert run["sync"]["modules"]["scene"]["calls"] == 3, "sync runs the scene module at every step"
     assert run["ahe"]["modules"]["scene"]["calls"] < run["ahe"]["steps"], "AHE runs it at its own, lower rate"
     assert run["ratio_sync_over_ahe"]["control_step_ms_mean"] > 0
+
+
+def test_evaluate_runs_a_checkpoint_under_ahe_and_records_its_rates(pick_cache, tmp_path):
+    """`python -m pivot_r.evaluate --executor ahe`: a trained smoke checkpoint on the simulated clock, the grounded
+    parser charged SmolLM2's latency; the log header and every record say what the executor did."""
+    import json
+
+    from pivot_r import evaluate as ev
+    from pivot_r.evaluation.tables import load_summary
+    from pivot_r.training import train as tr
+
+    out = tmp_path / "run"
+    assert tr.main(["--model", "pivot_r", "--preset", "smoke", "--dataset", str(pick_cache["dataset"]),
+                    "--cache", str(pick_cache["cache"]), "--image-encoder", "simclip:random", "--out", str(out),
+                    "--steps", "3", "--threads", "1"]) == 0
+    args = ["--ckpt", str(out / "last.pt"), "--levels", "1", "--skills", "pick", "--episodes", "1",
+            "--parser", "grounded"]
+    assert ev.main([*args, "--executor", "ahe", "--parser-latency-ms", "19400", "--out", str(tmp_path / "ahe")]) == 0
+    first, *records = [json.loads(line) for line in (tmp_path / "ahe" / "episodes.jsonl").read_text().splitlines()]
+    header = first["header"]
+    assert header["executor"] == "ahe" and header["parser_latency_ms"] == 19400
+    assert header["rates_hz"] == pytest.approx([1.0, 10 / 3, 10.0])
+    used = records[0]["executor"]
+    assert used["parser"]["calls"] <= 2 < used["action"]["calls"], "charged 19.4 s, the parser answers once"
+    assert used["scene"]["calls"] < used["action"]["calls"]
+    summary = load_summary(tmp_path / "ahe")
+    assert summary["episodes"] == 1 and not summary["parser"]["privileged"]
+    with pytest.raises(SystemExit):  # the action module runs at the control rate
+        ev.main([*args, "--executor", "ahe", "--rates", "1", "3", "30", "--out", str(tmp_path / "bad")])

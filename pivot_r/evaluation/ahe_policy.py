@@ -22,7 +22,7 @@ import torch
 class Snapshot:
     history: tuple[torch.Tensor, torch.Tensor]   # encoded frames (h, 49, d) and states (h, s)
     instruction: str
-    observation: object                           # the parser's `pivot_r.vlm.Observation`
+    observation: object      # the parser's `pivot_r.vlm.Observation` (an IsolatedParser's: obs, info, history)
 
 
 class PolicyModules:
@@ -48,12 +48,18 @@ class PolicyModules:
         from pivot_r.vlm.base import observe
 
         self.runner.observe(obs)
-        observation = observe(self.parser, obs, info, self.states)  # info only for a privileged parser
+        if hasattr(self.parser, "step"):  # an IsolatedParser builds the observation on its own thread
+            observation = (obs, info, list(self.states))
+        else:
+            observation = observe(self.parser, obs, info, self.states)  # info only for a privileged parser
         self.states.append(obs["state"])
         return Snapshot(self.runner.history_now(), info["instruction"], observation)
 
     def parse(self, snapshot: Snapshot) -> str | None:
-        result = self.parser(snapshot.observation)
+        if hasattr(self.parser, "step"):
+            result = self.parser.step(*snapshot.observation)
+        else:
+            result = self.parser(snapshot.observation)
         return result.primitive.text if result.primitive is not None else None
 
     def predict_waypoint(self, snapshot: Snapshot, primitive: str):

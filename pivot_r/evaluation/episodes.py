@@ -37,6 +37,9 @@ class EvalConfig:
     training_seeds: bool = False      # the training demos' own scenes: a diagnostic of fit (tables refuse it)
     push_ready_m: float | None = None  # the env's close to (push) tolerance, which the oracle's primitive follows,
     #                                    instead of the expert's 8 mm: a diagnostic (tables refuse it)
+    executor: str = "sync"            # "sync": every module every step; "ahe": pivot_r.evaluation.ahe, simulated clock
+    rates: tuple[float, float, float] = (1.0, 10.0 / 3.0, 10.0)   # AHE: parser, scene module, action module (Hz)
+    parser_latency_ms: float | None = None  # AHE: the latency charged to the parser (None: its measured one)
 
     def __post_init__(self):
         from pivot_r.vlm import PARSERS
@@ -60,6 +63,17 @@ class EvalConfig:
         object.__setattr__(self, "skills", tuple(skills))
         object.__setattr__(self, "episodes", int(self.episodes))
         object.__setattr__(self, "control_hz", float(self.control_hz))
+        if self.executor not in ("sync", "ahe"):
+            raise ValueError(f"--executor must be sync or ahe, not {self.executor!r}")
+        if self.executor == "ahe":
+            from pivot_r.evaluation.ahe import Rates
+
+            rates = Rates(*self.rates)
+            if abs(rates.action - self.control_hz) > 1e-9:
+                raise ValueError(f"the action module runs at the control rate, {self.control_hz:g} Hz, not {rates.action:g}")
+            object.__setattr__(self, "rates", tuple(float(r) for r in self.rates))
+        if self.parser_latency_ms is not None and not (self.executor == "ahe" and self.parser_latency_ms >= 0):
+            raise ValueError("a charged parser latency needs --executor ahe and is >= 0 ms")
         if self.push_ready_m is not None and not (isinstance(self.push_ready_m, (int, float))
                                                   and 0 < self.push_ready_m <= 0.1):
             raise ValueError(f"--push-ready-cm must be in (0, 10] (push_ready_m in metres), not push_ready_m="
@@ -69,7 +83,9 @@ class EvalConfig:
         """The log header: what makes two runs' episode results interchangeable."""
         return {"format": LOG_FORMAT, "policy": policy_id, "parser": self.parser, "variation": self.variation,
                 "seed": int(self.seed), "phrasing": self.phrasing, "control_hz": self.control_hz,
-                "image_size": int(self.image_size), "executor": "sync",
+                "image_size": int(self.image_size), "executor": self.executor,
+                **({"rates_hz": list(self.rates), "parser_latency_ms": self.parser_latency_ms}
+                   if self.executor == "ahe" else {}),
                 # only when set, so the logs written before this field existed still resume
                 **({"training_seeds": True} if self.training_seeds else {}),
                 **({"push_ready_m": self.push_ready_m} if self.push_ready_m is not None else {})}

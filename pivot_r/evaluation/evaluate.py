@@ -142,7 +142,8 @@ def evaluate(policy_factory: Callable, out, config: EvalConfig | None = None, *,
         workers = worker_count(cfg.workers, len(todo)) if todo else 0
         settings = {"image_size": cfg.image_size, "control_hz": cfg.control_hz, "parser": cfg.parser,
                     "variation": cfg.variation, "phrasing": cfg.phrasing, "policy_factory": policy_factory,
-                    "log": str(log), "push_ready_m": cfg.push_ready_m,
+                    "log": str(log), "push_ready_m": cfg.push_ready_m, "executor": cfg.executor,
+                    "rates": cfg.rates, "parser_latency_ms": cfg.parser_latency_ms,
                     # one thread per episode runner, however many workers: the policies are small (a second
                     # thread saves little), and two threads on a core another job holds made a step 60x slower
                     "torch_threads": 1}

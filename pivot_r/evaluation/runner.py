@@ -40,9 +40,22 @@ class EpisodeRunner:
         self.privileged = bool(getattr(self.policy, "privileged", False))
         if self.privileged:
             self.policy.attach(self.env)  # a privileged policy reads the simulator (the expert does)
+        self.executor = self._executor(settings) if settings.get("executor", "sync") == "ahe" else None
         threads = settings.get("torch_threads")
         if threads and "torch" in sys.modules:  # workers share the cores: one pool of threads each, not all
             sys.modules["torch"].set_num_threads(threads)
+
+    def _executor(self, settings: dict):
+        """AHE on the simulated clock (`pivot_r.evaluation.ahe`): reproducible from the episode's seed."""
+        from pivot_r.evaluation.ahe import Rates, SimulatedExecutor
+        from pivot_r.evaluation.ahe_policy import PolicyModules
+
+        if not hasattr(self.policy, "history_now"):
+            raise ValueError("--executor ahe runs a trained checkpoint's modules; a reference policy has none")
+        self.modules = PolicyModules(self.policy, self.parser)
+        latency = settings.get("parser_latency_ms")
+        return SimulatedExecutor(self.modules, "ahe", Rates(*settings["rates"]), expect=self.modules.expect(),
+                                 latency_ms=None if latency is None else {"parser": float(latency)})
 
     def run(self, job: EpisodeJob, record_qpos: bool = False) -> tuple[dict, list | None]:
         env, parser, policy = self.env, self.parser, self.policy
@@ -52,6 +65,10 @@ class EpisodeRunner:
                                                       "variation": self.settings["variation"]})
         parser.reset()
         policy.reset()  # after the env's reset: a privileged policy reads the new task
+        if self.executor is not None:
+            self.modules.reset()
+            self.executor.reset()
+            self.executor.reset_stats()
         timings = getattr(policy, "timings", None) or {}
         marks = {k: len(v) for k, v in timings.items()}
         ms = {k: [] for k in TIMING_KEYS}
@@ -63,16 +80,20 @@ class EpisodeRunner:
         done = False
         while not done:
             t0 = time.perf_counter()
-            try:
-                parse = parser.step(obs, info, history)  # the observation is built there: info only if privileged
-                failures += int(parse.failed)
-                if parse.primitive is not None:
-                    text = parse.primitive.text
-            except Exception as e:  # a parser bug costs this step's primitive, never the run; it is surfaced
-                errors += 1
-                first_error = first_error or f"{type(e).__name__}: {e}"
-            t1 = time.perf_counter()
-            action = policy.act(obs, info["instruction"], text)
+            if self.executor is not None:  # the parser and the scene module run at their own rates inside it
+                action = self.executor.step(obs, info)
+                t1 = t0
+            else:
+                try:
+                    parse = parser.step(obs, info, history)  # the observation is built there: info only if privileged
+                    failures += int(parse.failed)
+                    if parse.primitive is not None:
+                        text = parse.primitive.text
+                except Exception as e:  # a parser bug costs this step's primitive, never the run; it is surfaced
+                    errors += 1
+                    first_error = first_error or f"{type(e).__name__}: {e}"
+                t1 = time.perf_counter()
+                action = policy.act(obs, info["instruction"], text)
             t2 = time.perf_counter()
             history.append(obs["state"])
             obs, _, terminated, truncated, info = env.step(action)
@@ -107,6 +128,10 @@ class EpisodeRunner:
             "seconds": round(time.perf_counter() - start, 3), "ms": ms,
             "policy_timings": {k: [round(float(x), 3) for x in v[marks.get(k, 0):]] for k, v in timings.items()},
         }
+        if self.executor is not None:  # how often each module ran, how old its output was when used, its faults
+            report = self.executor.report()
+            record["executor"] = {m: {k: s[k] for k in ("calls", "staleness_s_mean", "staleness_s_p95", "faults")}
+                                  for m, s in report["modules"].items()}
         return record, qpos
 
     def close(self) -> None:

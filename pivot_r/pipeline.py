@@ -155,7 +155,7 @@ def unfinished_encoder(cfg: RunConfig) -> str | None:
 def check_settings(cfg: RunConfig) -> None:
     """Every model's train --set settings against ModelConfig (an unknown key, a value it refuses), before any stage
     runs: otherwise they fail at the train stage, after hours of collect and pretrain. ValueError."""
-    from pivot_r.training.train import check_settings as check_train_settings
+    from pivot_r.training.settings import check_settings as check_train_settings
 
     for m in cfg.models:
         try:
@@ -172,7 +172,7 @@ def changed_runs(cfg: RunConfig) -> list[str]:
     from pivot_r.models import model_class
     from pivot_r.models.config import ModelConfig
     from pivot_r.training.checkpoint import load_checkpoint
-    from pivot_r.training.train import check_settings as check_train_settings
+    from pivot_r.training.settings import check_settings as check_train_settings
 
     problems = []
     for m in cfg.models:

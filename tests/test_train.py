@@ -17,6 +17,7 @@ import pytest
 import torch
 
 from pivot_r.training import train as tr
+from pivot_r.training.settings import parse_setting
 from pivot_r.models import MODELS, make_model
 from pivot_r.models.config import PRESETS
 
@@ -60,12 +61,12 @@ def test_preset_fields_can_be_overridden_for_ablations(capsys):
 
     base = size()
     assert size("--set", "action_layers=4") > base
-    assert tr.parse_setting(PRESETS["cpu"], "scene_residual=false") == ("scene_residual", False)
-    assert tr.parse_setting(PRESETS["cpu"], "use_primitive=none") == ("use_primitive", None)
+    assert parse_setting(PRESETS["cpu"], "scene_residual=false") == ("scene_residual", False)
+    assert parse_setting(PRESETS["cpu"], "use_primitive=none") == ("use_primitive", None)
     with pytest.raises(ValueError, match="KEY one of: scene_layers"):
-        tr.parse_setting(PRESETS["cpu"], "layers=3")
+        parse_setting(PRESETS["cpu"], "layers=3")
     with pytest.raises(ValueError, match="needs a int"):
-        tr.parse_setting(PRESETS["cpu"], "action_layers=two")
+        parse_setting(PRESETS["cpu"], "action_layers=two")
 
 
 def test_training_lowers_both_losses_and_writes_metrics_and_a_weights_only_checkpoint(data):

@@ -92,6 +92,7 @@ RESULTS: tuple[Result, ...] = (
     Result("encoder_variations.json", "diagnostic", "the frozen encoder's read-outs under each variation"),
     Result("bench_sim.json", "diagnostic", "simulator and collection throughput"),
     Result("bench_model.json", "diagnostic", "encoder and model throughput and latency per preset"),
+    Result("bench_ahe.json", "diagnostic", "control step, module latency and staleness in sync and under AHE"),
 )
 BY_PATH = {r.path: r for r in RESULTS}
 

@@ -52,6 +52,23 @@ _SCREENS = {
     "perceived-lag10": "perceived target and primitive_lag 10: the cpu preset's main run itself",
 }
 
+# What the simulator, expert, dataset, parsers, encoder and machine do, measured without a policy to rank.
+_MEASUREMENTS = {
+    "expert_success.json": "the expert's success per skill and level at 10 Hz",
+    "expert_success_30hz.json": "the expert's success per skill and level at 30 Hz",
+    "progress_agreement.json": "the progress checks against the expert's primitive labels",
+    "observability.json": "colours, light and target visibility in the policy camera",
+    "corruption.json": "what reading does with damaged dataset files",
+    "corruption_checkpoints.json": "what loading does with damaged and foreign checkpoints",
+    "parsing.json": "each parser's skill, target and primitive accuracy per level",
+    "encoder_probe.json": "ridge probes from frozen tokens to object and gripper positions",
+    "encoder_probe_details.json": "the probes per object, and on their own training frames",
+    "encoder_variations.json": "the frozen encoder's read-outs under each variation",
+    "bench_sim.json": "simulator and collection throughput",
+    "bench_model.json": "encoder and model throughput and latency per preset",
+    "bench_ahe.json": "control step, module latency and staleness in sync and under AHE",
+}
+
 RESULTS: tuple[Result, ...] = (
     Result(MAIN, "screen", "the four models on the cpu preset, levels 1-4 (privileged target identity, dev seeds)"),
     Result("generalization.json", "screen", "the main run on levels 2-4 under each variation", MAIN),
@@ -80,19 +97,7 @@ RESULTS: tuple[Result, ...] = (
     *(Result(f"sensitivity_{name}.json", "diagnostic", f"teacher-forced action error with an input swapped: {name}")
       for name in ("cpu_pivot_r", "cpu-next-frame_pivot_r", "cpu_pivot_r_seen", "cpu_pivot_r_unseen_table",
                    "cpu_gr1_seen", "cpu_gr1_unseen_table")),
-    Result("expert_success.json", "diagnostic", "the expert's success per skill and level at 10 Hz"),
-    Result("expert_success_30hz.json", "diagnostic", "the expert's success per skill and level at 30 Hz"),
-    Result("progress_agreement.json", "diagnostic", "the progress checks against the expert's primitive labels"),
-    Result("observability.json", "diagnostic", "colours, light and target visibility in the policy camera"),
-    Result("corruption.json", "diagnostic", "what reading does with damaged dataset files"),
-    Result("corruption_checkpoints.json", "diagnostic", "what loading does with damaged and foreign checkpoints"),
-    Result("parsing.json", "diagnostic", "each parser's skill, target and primitive accuracy per level"),
-    Result("encoder_probe.json", "diagnostic", "ridge probes from frozen tokens to object and gripper positions"),
-    Result("encoder_probe_details.json", "diagnostic", "the probes per object, and on their own training frames"),
-    Result("encoder_variations.json", "diagnostic", "the frozen encoder's read-outs under each variation"),
-    Result("bench_sim.json", "diagnostic", "simulator and collection throughput"),
-    Result("bench_model.json", "diagnostic", "encoder and model throughput and latency per preset"),
-    Result("bench_ahe.json", "diagnostic", "control step, module latency and staleness in sync and under AHE"),
+    *(Result(path, "diagnostic", what) for path, what in _MEASUREMENTS.items()),
 )
 BY_PATH = {r.path: r for r in RESULTS}
 

@@ -52,7 +52,9 @@ def show_board(viewer, lines: list[str]) -> None:
     # behind the table's far-left corner, turned to face the default camera (meshcat's origin is the camera target)
     dx, dy = (np.subtract(DEFAULT_CAMERA_POSITION, DEFAULT_CAMERA_TARGET)[:2])
     yaw = np.arctan2(-dx, dy)
-    board.set_transform(tf.translation_matrix([-0.45, 0.55, 0.45]) @ tf.rotation_matrix(yaw, [0, 0, 1]))
+    # (and turned half a turn about its face's normal: three.js maps a box's texture upside down on that face)
+    board.set_transform(tf.translation_matrix([-0.45, 0.55, 0.45]) @ tf.rotation_matrix(yaw, [0, 0, 1])
+                        @ tf.rotation_matrix(np.pi, [0, 1, 0]))
 
 
 def status(executor, primitive: str | None, t: float) -> list[str]:

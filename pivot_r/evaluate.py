@@ -53,6 +53,7 @@ from importlib import import_module
 from pathlib import Path
 from typing import Callable
 
+from pivot_r.sim.seeds import SEED_SETS
 from pivot_r.core.command import recorded_command
 from pivot_r.core.config import smoke_or
 from pivot_r.core.outputs import ArgumentParser, check_output_folder, one_line
@@ -92,7 +93,10 @@ def _arg_parser() -> argparse.ArgumentParser:
     p.add_argument("--phrasing", choices=["test", "train"],
                    help="instruction templates: the held-out test ones (default; with --training-seeds the training "
                         "ones) or the training ones, to tell motor skill from language generalisation (not for tables)")
-    p.add_argument("--seed", type=int, help=f"evaluation seed base (default {DEFAULT_SEED}, disjoint from training)")
+    p.add_argument("--seed-set", choices=sorted(SEED_SETS),
+                   help="the dev seeds (default; every screen and choice) or the test seeds (the run of record only)")
+    p.add_argument("--seed", type=int, help=f"an evaluation seed base of your own (default: the dev set's, "
+                                            f"{DEFAULT_SEED}); results record it as seed set 'other'")
     p.add_argument("--training-seeds", action="store_true",
                    help="replay the training demos' own scenes instead (the collection's seeds): does the policy fit "
                         "what it was taught? A diagnostic; tables refuse it")
@@ -146,8 +150,13 @@ def _resolve(args) -> tuple[Callable, dict, TrainingData | None]:
 
 def _seed_and_phrasing(args, data: TrainingData | None) -> tuple[int, str]:
     """--seed and --phrasing, or with --training-seeds the training collection's seed base and its phrasings."""
+    if args.seed is not None and args.seed_set is not None:
+        raise ValueError("give --seed-set or --seed, not both")
     if not args.training_seeds:
-        return (DEFAULT_SEED if args.seed is None else args.seed), (args.phrasing or PHRASING)
+        base = args.seed if args.seed is not None else SEED_SETS[args.seed_set or "dev"]
+        return base, (args.phrasing or PHRASING)
+    if args.seed_set is not None:
+        raise ValueError("--training-seeds takes the seed base from the training dataset; drop --seed-set")
     if data is None:
         raise ValueError("--training-seeds replays a training dataset's scenes: give --ckpt (or --dataset)")
     if args.seed is not None:

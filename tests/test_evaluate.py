@@ -62,6 +62,7 @@ def test_results_shape(expert_run, zero_run):
     assert s["per_level"]["1"]["episodes"] == s["per_level"]["2"]["episodes"] == 8
     assert {k: v["episodes"] for k, v in s["per_skill"].items()} == {k: 2 for k in SKILLS}  # spread evenly
     assert s["episodes"] == 16 and s["episodes_per_level"] == 8 and s["phrasing"] == "test"
+    assert s["seed"] == 10_000 and s["seed_set"] == "dev" and s["executor"] == "sync"
     assert s["parser"]["name"] == "oracle" and s["parser"]["privileged"] and "upper bound" in s["parser"]["note"]
     assert s["policy"] == {"name": "expert", "id": "pivot_r.expert.policy.ExpertPolicy", "privileged": True}
     assert zero_run[1]["policy"]["privileged"] is False
@@ -116,7 +117,7 @@ def test_replays_of_a_success_and_a_failure(expert_run, zero_run):
 
 def test_tables(expert_run, zero_run):
     table = main_table({"expert": expert_run[0], "zeros": zero_run[1]}, preset="smoke", command="make demo")
-    assert set(table) == {"preset", "parser", "parser_privileged", "training_datasets", "command", "models"}
+    assert set(table) == {"preset", "parser", "parser_privileged", "training_datasets", "seed_set", "command", "models"}
     assert table["parser"] == "oracle" and table["parser_privileged"] is True
     assert table["training_datasets"] == []  # scripted policies: trained on nothing
     trained = {**zero_run[1], "training_dataset": {"path": "d.hdf5", "content_id": "c0ffee"}}
@@ -418,3 +419,22 @@ def test_episode_runners_use_one_torch_thread_and_the_caller_keeps_its_own(tmp_p
         assert torch.get_num_threads() == 2       # given back to the caller afterwards
     finally:
         real(before)
+
+
+def test_seed_sets_are_named_and_a_table_of_record_takes_only_test_runs(expert_run, tmp_path, capsys):
+    from pivot_r.sim.seeds import SEED_SETS, seed_set
+
+    assert SEED_SETS == {"dev": 10_000, "test": 20_000}
+    assert [seed_set(b) for b in (10_000, 20_000, 3)] == ["dev", "test", "other"]
+    out, _ = expert_run
+    assert main_table({"expert": out}, "cpu", "x")["seed_set"] == "dev"
+    with pytest.raises(ValueError, match="test seeds only"):
+        main_table({"expert": out}, "cpu", "x", record=True)
+    with pytest.raises(SystemExit):
+        main(["--policy", "expert", "--seed-set", "test", "--seed", "5", "--out", str(tmp_path / "both")])
+    assert "--seed-set or --seed, not both" in capsys.readouterr().err
+    assert main(["--policy", "expert", "--seed-set", "test", "--levels", "1", "--skills", "pick", "--episodes", "1",
+                 "--out", str(tmp_path / "test")]) == 0
+    s = json.loads((tmp_path / "test" / RESULTS_NAME).read_text())
+    assert s["seed"] == 20_000 and s["seed_set"] == "test"
+    assert main_table({"expert": tmp_path / "test"}, "cpu", "x", record=True)["seed_set"] == "test"

@@ -19,6 +19,7 @@ from typing import Callable
 import numpy as np
 from tqdm import tqdm
 
+from pivot_r.sim.seeds import seed_set
 from pivot_r.core.io import write_json
 from pivot_r.dataset.collect import CollectError, OutputLock, worker_count
 from pivot_r.evaluation.checkpoints import checkpoint_policy, describe_factory
@@ -175,7 +176,9 @@ def evaluate(policy_factory: Callable, out, config: EvalConfig | None = None, *,
             "parser": {"name": cfg.parser, "privileged": parser_privileged,
                        "note": ("reads the simulator's own current primitive (info['primitive']): an upper bound"
                                 if parser_privileged else "")},
-            "variation": cfg.variation, "phrasing": cfg.phrasing, "executor": "sync", "seed": cfg.seed,
+            "variation": cfg.variation, "phrasing": cfg.phrasing, "seed": cfg.seed, "seed_set": seed_set(cfg.seed),
+            "executor": cfg.executor, **({"rates_hz": list(cfg.rates), "parser_latency_ms": cfg.parser_latency_ms}
+                                         if cfg.executor == "ahe" else {}),
             "levels": list(cfg.levels), "skills": list(cfg.skills), "episodes_per_level": cfg.episodes,
             "control_hz": cfg.control_hz, "image_size": cfg.image_size, "workers": cfg.workers,
             "training_seeds": cfg.training_seeds, "push_ready_m": cfg.push_ready_m,

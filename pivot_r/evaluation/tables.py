@@ -11,7 +11,8 @@ import numpy as np
 
 from pivot_r.core.paired import has_outcomes, paired
 from pivot_r.core.names import VARIATION_NAMES
-from pivot_r.evaluation.episodes import PHRASING, EvalConfig
+from pivot_r.evaluation.episodes import DEFAULT_SEED, PHRASING, EvalConfig
+from pivot_r.sim.seeds import seed_set
 from pivot_r.evaluation.log import OUTCOME_KEYS
 from pivot_r.evaluation.runner import TIMING_KEYS
 
@@ -128,15 +129,24 @@ def _table_header(summaries) -> dict:
         raise ValueError(f"one table, one parser: these runs used {sorted(p for p, _ in parsers)}")
     name, privileged = parsers.pop()
     datasets = sorted({s["training_dataset"]["content_id"] for s in summaries if s.get("training_dataset")})
-    return {"parser": name, "parser_privileged": privileged, "training_datasets": datasets}
+    seed_sets = {s.get("seed_set", seed_set(s.get("seed", DEFAULT_SEED))) for s in summaries}
+    if len(seed_sets) != 1:
+        raise ValueError(f"one table, one seed set: these runs used {sorted(seed_sets)}")
+    return {"parser": name, "parser_privileged": privileged, "training_datasets": datasets,
+            "seed_set": seed_sets.pop()}
 
 
-def main_table(runs: Mapping[str, object], preset: str, command: str) -> dict:
+def main_table(runs: Mapping[str, object], preset: str, command: str, record: bool = False) -> dict:
     """The paper's main table from one run per model: success (%) per level, mean, the policy's ms per step
-    (mean, as the paper's "average time for the model to execute one step") and episodes per level."""
+    (mean, as the paper's "average time for the model to execute one step") and episodes per level. A table of
+    `record` takes only runs on the `test` seeds (docs/design.md §15)."""
     summaries = {name: load_summary(run) for name, run in runs.items()}
     if not summaries:
         raise ValueError("main_table needs at least one run")
+    if record:
+        elsewhere = [s.get("command") or name for name, s in summaries.items() if s.get("seed_set") != "test"]
+        if elsewhere:
+            raise ValueError(f"a table of record is made on the test seeds only; {elsewhere[0]} was not")
     models = {}
     for name, s in summaries.items():
         row = {f"level_{lv}": s["success"][f"level_{lv}"] for lv in s["levels"]}

@@ -11,7 +11,16 @@ import numpy as np
 from pivot_r.sim.skills import SKILLS
 
 TRAINING_SEED_BASE = 0        # `python -m pivot_r.collect --seed` default
-DEV_SEED_BASE = 10_000        # `python -m pivot_r.evaluate --seed` default: every screen and choice is made here
+# Evaluation seed sets (docs/design.md §15): every screen, ablation and choice is made on `dev`; `test` is for the
+# run of record only, and no choice may be made on it.
+DEV_SEED_BASE = 10_000        # `python -m pivot_r.evaluate` default
+TEST_SEED_BASE = 20_000       # `python -m pivot_r.evaluate --seed-set test`
+SEED_SETS = {"dev": DEV_SEED_BASE, "test": TEST_SEED_BASE}
+
+
+def seed_set(base: int) -> str:
+    """The name of the evaluation seed set whose base is `base`, or "other" (a diagnostic's own base)."""
+    return next((name for name, b in SEED_SETS.items() if b == base), "other")
 
 
 def episode_seed(base: int, level: int, skill: str, episode: int) -> int:

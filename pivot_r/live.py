@@ -22,7 +22,7 @@ import time
 
 import numpy as np
 
-from pivot_r.evaluation.ahe import Rates, ThreadedExecutor
+from pivot_r.evaluation.ahe import Pacer, Rates, ThreadedExecutor
 from pivot_r.evaluation.ahe_policy import PolicyModules, load_runner
 
 BOARD_PATH = "status"
@@ -109,8 +109,7 @@ def run(args, ask=input) -> int:
               f"{args.ckpt or 'random (the policy does not do the task)'}")
         executor = ThreadedExecutor(modules, "ahe", rates, expect=modules.expect())
         executor.start()
-        start, period, outcome = time.perf_counter(), 1.0 / rates.action, "time limit"
-        tick = start
+        start, pacer, outcome = time.perf_counter(), Pacer(rates.action), "time limit"
         while time.perf_counter() - start < args.seconds:
             action = executor.step(obs, info)
             obs, _, terminated, truncated, step_info = env.step(action)
@@ -127,8 +126,7 @@ def run(args, ask=input) -> int:
             if terminated or truncated:
                 outcome = "the episode's step limit"
                 break
-            tick = max(tick + period, time.perf_counter() - period)
-            time.sleep(max(0.0, tick - time.perf_counter()))
+            pacer.wait()
         print(f"\nended: {outcome} after {time.perf_counter() - start:.1f} s, {len(executor.step_ms)} control steps")
         executor.stop()
         if not args.no_server and sys.stdin.isatty():  # leave the last frame on screen until the reader is done

@@ -5,6 +5,8 @@ import os
 
 os.environ.setdefault("PIVOT_R_SMOKE", "1")
 
+import signal
+
 import pytest
 
 import pivot_r  # noqa: F401  (sets MUJOCO_GL before mujoco is imported)
@@ -55,3 +57,12 @@ def pick_cache(tmp_path_factory):
     assert summary["kept"] == 3, summary
     cache = build_cache(path, make_image_encoder("simclip:random"), root / "x.cache.h5", progress=False)
     return {"dataset": path, "cache": cache, "root": root}
+
+
+@pytest.fixture
+def restore_signals():
+    """collect and evaluate install SIGINT/SIGTERM handlers; put pytest's back."""
+    saved = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+    yield
+    for sig, handler in saved.items():
+        signal.signal(sig, handler)

@@ -52,15 +52,6 @@ def refused(capsys, call, code: int = 2) -> str:
     return one_line(capsys)
 
 
-@pytest.fixture
-def restore_signals():
-    """collect and evaluate install SIGINT/SIGTERM handlers; put pytest's back."""
-    saved = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
-    yield
-    for sig, handler in saved.items():
-        signal.signal(sig, handler)
-
-
 def train_args(data, out, *extra, steps: int = 2) -> list[str]:
     return ["--model", "pivot_r", "--preset", "smoke", "--dataset", str(data["dataset"]), "--cache",
             str(data["cache"]), "--image-encoder", ENCODER, "--text-encoder", "minilm", "--out", str(out),

@@ -50,15 +50,6 @@ def _stop(proc):
     proc.wait(timeout=30)
 
 
-@pytest.fixture
-def restore_signals():
-    """main() installs SIGINT/SIGTERM handlers; put pytest's back."""
-    saved = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
-    yield
-    for sig, handler in saved.items():
-        signal.signal(sig, handler)
-
-
 # ------------------------------------------------------------------------------------------- arguments
 BAD_CLI = [
     (["--workers", "0"], "--workers must be an integer >= 1"),

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-import time
 
 import torch
 
@@ -24,7 +23,7 @@ from pivot_r.core import config
 from pivot_r.core.command import recorded_command
 from pivot_r.core.io import write_json
 from pivot_r.core.provenance import cpu_description
-from pivot_r.evaluation.ahe import Rates, ThreadedExecutor
+from pivot_r.evaluation.ahe import Pacer, Rates, ThreadedExecutor
 
 PAPER_MS = {"sync": 756.0, "ahe": 27.0}
 
@@ -35,17 +34,14 @@ def run_mode(modules, env, mode: str, rates: Rates, steps: int, seed: int) -> di
     obs, info = env.reset(seed=seed, options={"level": 2, "skill": "pick"})
     modules.reset()
     ex = ThreadedExecutor(modules, mode, rates, expect=modules.expect())
-    period = 1.0 / rates.action
+    pacer = Pacer(rates.action)
     with ex:
-        tick = time.perf_counter()
         while len(ex.step_ms) < steps:
             action = ex.step(obs, info)
             obs, _, terminated, truncated, info = env.step(action)
             if terminated or truncated:
                 obs, info = env.reset(seed=seed + len(ex.step_ms), options={"level": 2, "skill": "pick"})
-            tick += period
-            time.sleep(max(0.0, tick - time.perf_counter()))
-            tick = max(tick, time.perf_counter() - period)
+            pacer.wait()
     return ex.report()
 
 

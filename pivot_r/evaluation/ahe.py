@@ -64,6 +64,22 @@ class Rates:
         return {"parser": self.parser, "scene": self.scene, "action": self.action}
 
 
+class Pacer:
+    """Keeps a loop at `rate_hz` on the wall clock: `wait()` sleeps out what is left of the period. A step that ran
+    late starts the next period at once instead of trying to catch up."""
+
+    def __init__(self, rate_hz: float, sleep: Callable[[float], Any] = time.sleep):
+        self.period, self.sleep = 1.0 / rate_hz, sleep
+        self.restart()
+
+    def restart(self) -> None:
+        self.tick = time.perf_counter()
+
+    def wait(self) -> None:
+        self.tick = max(self.tick + self.period, time.perf_counter() - self.period)
+        self.sleep(max(0.0, self.tick - time.perf_counter()))
+
+
 class Modules(Protocol):
     """The three modules and the control loop's own work, as the executor calls them."""
     def observe(self, obs: dict, info: dict) -> Any: ...                   # encoder + history -> snapshot
@@ -293,19 +309,16 @@ class ThreadedExecutor(_Executor):
                 t.start()
 
     def _loop(self, module: str) -> None:
-        period = 1.0 / getattr(self.rates, module)
-        tick = self._now()
+        pacer = Pacer(getattr(self.rates, module), sleep=self._stop.wait)  # stop() ends a wait at once
         while not self._stop.is_set():
             with self._lock:
                 snap, primitive = self._snapshot, self.buffers["parser"]
             if snap is None or (module == "scene" and primitive is None):  # nothing to work on yet: look again soon
                 self._stop.wait(0.002)
-                tick = self._now()
+                pacer.restart()
                 continue
             self._compute(module, snap, primitive)
-            tick += period
-            self._stop.wait(max(0.0, tick - self._now()))
-            tick = max(tick, self._now() - period)  # a module slower than its rate starts again at once
+            pacer.wait()
 
     def _compute(self, module: str, snap: tuple, primitive: Output | None) -> None:
         snapshot, seen_at = snap

@@ -31,6 +31,7 @@ class PolicyModules:
             raise ValueError("a privileged_target checkpoint reads the simulator every step; the executor runs the "
                              "policies that read pixels, state and text")
         self.runner, self.parser = runner, parser
+        self.isolated = hasattr(parser, "step")  # an IsolatedParser builds the observation on its own thread
         self.has_scene = runner.has_scene_module
         self.reset()
 
@@ -48,7 +49,7 @@ class PolicyModules:
         from pivot_r.vlm.base import observe
 
         self.runner.observe(obs)
-        if hasattr(self.parser, "step"):  # an IsolatedParser builds the observation on its own thread
+        if self.isolated:
             observation = (obs, info, list(self.states))
         else:
             observation = observe(self.parser, obs, info, self.states)  # info only for a privileged parser
@@ -56,7 +57,7 @@ class PolicyModules:
         return Snapshot(self.runner.history_now(), info["instruction"], observation)
 
     def parse(self, snapshot: Snapshot) -> str | None:
-        if hasattr(self.parser, "step"):
+        if self.isolated:
             result = self.parser.step(*snapshot.observation)
         else:
             result = self.parser(snapshot.observation)
@@ -97,23 +98,20 @@ def load_runner(ckpt: str | None = None, preset: str = "cpu"):
 def play_episode(env, executor, modules: PolicyModules, seed: int, options: dict, max_steps: int | None = None) -> dict:
     """One episode under `executor` (reset here); its outcome and the executor's report. On the real clock the loop
     keeps the action rate: a step that ends early waits for its period, one that ends late does not."""
-    import time
-
-    from pivot_r.evaluation.ahe import ThreadedExecutor
+    from pivot_r.evaluation.ahe import Pacer, ThreadedExecutor
 
     obs, info = env.reset(seed=seed, options=options)
     modules.reset()
     executor.reset_stats()
     if hasattr(executor, "reset"):
         executor.reset()
-    real, period = isinstance(executor, ThreadedExecutor), 1.0 / executor.rates.action
-    steps, done, tick = 0, False, time.perf_counter()
+    pacer = Pacer(executor.rates.action) if isinstance(executor, ThreadedExecutor) else None
+    steps, done = 0, False
     while not done and (max_steps is None or steps < max_steps):
         obs, _, terminated, truncated, info = env.step(executor.step(obs, info))
         steps += 1
         done = terminated or truncated
-        if real:
-            tick = max(tick + period, time.perf_counter() - period)
-            time.sleep(max(0.0, tick - time.perf_counter()))
+        if pacer is not None:
+            pacer.wait()
     executor.stop()
     return {"success": bool(info["success"]), "steps": steps, "report": executor.report()}

@@ -6,7 +6,8 @@
     train     PIVOT-R and the three baselines on the same cached features, data and budget
     evaluate  closed loop, held-out seeds and phrasings: levels 1-4 (main table) and levels 2-4 under each
               variation (generalisation table)
-    tables    data/results/main_table.json and generalization.json
+    tables    data/results/main_table_dev.json and generalization_dev.json; with --seed-set test (the run of
+              record, on seeds no choice has seen) main_table.json and generalization.json
 
 Every stage is a command of its own (printed before it runs, so any stage can be rerun by hand) and each one
 resumes: the dataset is skipped once written, pretraining and training continue from their saved state,
@@ -38,6 +39,7 @@ from pivot_r.core.io import write_json
 from pivot_r.core.outputs import ArgumentParser, one_line
 from pivot_r.core.config import DATA_DIR, RESULTS_DIR
 from pivot_r.dataset.waypoints import POLICIES
+from pivot_r.sim.seeds import SEED_SETS
 
 STAGES = ("collect", "pretrain", "probe", "train", "evaluate", "tables")
 # RunConfig fields that do not change a run's results (where files go, how many processes, what is evaluated)
@@ -65,7 +67,9 @@ class RunConfig:
     pretrain_steps: int = 2943
     parser: str = "oracle"
     eval_episodes: int = 50           # per level (main table) and per variation and level (generalisation)
-    eval_seed: int = 10_000
+    # the evaluation seeds (pivot_r.sim.seeds): `dev` for every screen, ablation and choice; `test` for the run of
+    # record alone, whose evaluations go to a folder of their own and whose tables are the record
+    seed_set: str = "dev"
     # train --seed: the initial weights, data order and dropout of every model. One training run per model
     # cannot separate effects of ~10 points (README, "how far one retraining moves a result"); a variant per
     # seed (--name X-s1 --train-seed 1, ...) gives the spread
@@ -82,6 +86,8 @@ class RunConfig:
     def __post_init__(self):
         if self.name and not self.name.replace("-", "").replace("_", "").isalnum():
             raise ValueError(f"a run name is letters, digits, - and _ only, not {self.name!r}")
+        if self.seed_set not in SEED_SETS:
+            raise ValueError(f"seed_set must be dev or test, not {self.seed_set!r}")
         if self.dataset is None:
             self.dataset = DATA_DIR / (f"miniwave-{self.name}.hdf5" if self.name else "miniwave.hdf5")
         for kv in self.model_overrides:
@@ -121,8 +127,17 @@ class RunConfig:
     def ckpt(self, model: str) -> Path:
         return self.checkpoints / model / "last.pt"
 
+    @property
+    def eval_seed(self) -> int:
+        return SEED_SETS[self.seed_set]
+
     def eval_dir(self, model: str, variation: str) -> Path:
-        return self.evals / f"{model}-{self.parser}" / variation
+        test = ("test",) if self.seed_set == "test" else ()
+        return self.evals.joinpath(*test, f"{model}-{self.parser}", variation)
+
+    def table_name(self, table: str) -> str:
+        """main_table.json and generalization.json are the record's (test seeds); a dev run's tables say dev."""
+        return f"{table}.json" if self.seed_set == "test" else f"{table}_dev.json"
 
 
 def split_setting(kv: str) -> tuple[str, str]:
@@ -275,12 +290,13 @@ def write_tables(cfg: RunConfig, command: str) -> list[Path]:
             written.append(write_json(RESULTS_DIR / f"ablation_{cfg.name}.json", table))
         return written
     if finished(["seen"]):
-        table = main_table({m: cfg.eval_dir(m, "seen") for m in cfg.models}, cfg.preset, command)
-        written.append(write_json(RESULTS_DIR / "main_table.json", table))
+        table = main_table({m: cfg.eval_dir(m, "seen") for m in cfg.models}, cfg.preset, command,
+                           record=cfg.seed_set == "test")
+        written.append(write_json(RESULTS_DIR / cfg.table_name("main_table"), table))
     if finished(cfg.variations):
         gen_runs = {m: {v: restrict_levels(load_summary(cfg.eval_dir(m, v)), (2, 3, 4)) for v in cfg.variations}
                     for m in cfg.models}
-        written.append(write_json(RESULTS_DIR / "generalization.json",
+        written.append(write_json(RESULTS_DIR / cfg.table_name("generalization"),
                                    generalization_table(gen_runs, cfg.preset, command)))
     return written
 
@@ -307,7 +323,10 @@ def main(argv=None) -> int:
                    help="every model's waypoint policy (train --waypoints); default each model's own")
     p.add_argument("--variations", nargs="+", default=list(d.variations), choices=VARIATION_NAMES,
                    help="evaluation conditions (seen: the main table; the rest: the generalisation table)")
-    p.add_argument("--parser", default=d.parser, choices=["oracle", "grounded"])
+    p.add_argument("--parser", default=d.parser, choices=["oracle", "grounded", "perceived"])
+    p.add_argument("--seed-set", default=d.seed_set, choices=["dev", "test"],
+                   help="evaluation seeds: dev (default) for every screen and choice; test for the run of record only "
+                        "(its tables are main_table.json and generalization.json)")
     p.add_argument("--encoder", default=d.encoder,
                    help="the frozen image encoder (train --image-encoder); default simclip, the pretrain stage's "
                         "data/checkpoints/simclip.pt; another is a variant (e.g. simclip:data/checkpoints/x.pt)")
@@ -341,7 +360,7 @@ def main(argv=None) -> int:
                         noise_kind=args.noise_kind, train_seed=args.train_seed,
                         variations=tuple(v for v in VARIATION_NAMES if v in args.variations), name=args.name,
                         model_overrides=tuple(args.model_overrides), waypoints=args.waypoints or "",
-                        encoder=args.encoder)
+                        encoder=args.encoder, seed_set=args.seed_set)
         check_settings(cfg)  # every --set, before any stage runs
         changed = changed_runs(cfg) if "train" in args.stages else []
         if changed:
@@ -354,7 +373,8 @@ def main(argv=None) -> int:
         if stage not in args.stages:
             continue
         if stage == "tables":
-            tables = [f"ablation_{cfg.name}.json"] if cfg.name else ["main_table.json", "generalization.json"]
+            tables = ([f"ablation_{cfg.name}.json"] if cfg.name
+                      else [cfg.table_name("main_table"), cfg.table_name("generalization")])
             print(f"[pipeline] tables: {', '.join(str(RESULTS_DIR / t) for t in tables)}", flush=True)
             if not args.dry_run:
                 try:

@@ -123,8 +123,12 @@ def test_tables(expert_run, zero_run):
     trained = {**zero_run[1], "training_dataset": {"path": "d.hdf5", "content_id": "c0ffee"}}
     assert main_table({"zeros": trained}, preset="smoke", command="x")["training_datasets"] == ["c0ffee"]
     row = table["models"]["expert"]
-    assert set(row) == {"level_1", "level_2", "mean", "ms_per_step", "episodes_per_level"}
+    assert set(row) == {"level_1", "level_2", "mean", "ms_per_step", "episodes_per_level", "parser", "privileged",
+                        "inputs"}
     assert row["mean"] == expert_run[1]["success"]["mean"] and row["episodes_per_level"] == 8
+    # the expert reads the simulator; the zero policy reads nothing, so the oracle parser does not reach it
+    assert row["privileged"] is True and [i["name"] for i in row["inputs"]] == ["simulator"]
+    assert table["models"]["zeros"]["privileged"] is False and table["models"]["zeros"]["inputs"] == []
     general = generalization_table({"expert": {"seen": expert_run[1]}}, preset="smoke", command="x")
     assert general["models"]["expert"]["seen"] == general["models"]["expert"]["mean"] == row["mean"]
     with pytest.raises(ValueError, match="evaluated 'seen'"):

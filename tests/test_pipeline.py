@@ -60,32 +60,44 @@ def _summary(variation, levels, success):
             "episodes_per_level": 50}
 
 
-def test_tables_are_written_from_finished_runs_only(tmp_path, monkeypatch, capsys):
+@pytest.mark.parametrize("seed_set, main_name, gen_name", [("dev", "main_table_dev.json", "generalization_dev.json"),
+                                                            ("test", "main_table.json", "generalization.json")])
+def test_tables_are_written_from_finished_runs_only(tmp_path, monkeypatch, capsys, seed_set, main_name, gen_name):
     import json
     from pivot_r.evaluation.tables import RESULTS_NAME
+    from pivot_r.sim.seeds import SEED_SETS
 
     monkeypatch.setattr(pipeline, "RESULTS_DIR", tmp_path)
-    cfg = pipeline.RunConfig(models=("pivot_r", "rt1"))
+    cfg = pipeline.RunConfig(models=("pivot_r", "rt1"), seed_set=seed_set)
+    assert cfg.eval_seed == SEED_SETS[seed_set] and ("test" in cfg.eval_dir("rt1", "seen").parts) == (seed_set == "test")
 
     def finish(model, variation, levels, success):
         run = cfg.eval_dir(model, variation)
         run.mkdir(parents=True)
-        (run / RESULTS_NAME).write_text(json.dumps(_summary(variation, levels, success)))
+        (run / RESULTS_NAME).write_text(json.dumps({**_summary(variation, levels, success), "seed": cfg.eval_seed,
+                                                    "seed_set": seed_set}))
 
     finish("pivot_r", "seen", (1, 2, 3, 4), 80.0)
     assert pipeline.write_tables(cfg, "cmd") == []           # rt1 has not run: no table at all
     assert "rt1-oracle/seen" in capsys.readouterr().err
     finish("rt1", "seen", (1, 2, 3, 4), 40.0)
-    assert pipeline.write_tables(cfg, "cmd") == [tmp_path / "main_table.json"]
-    table = json.loads((tmp_path / "main_table.json").read_text())
+    assert pipeline.write_tables(cfg, "cmd") == [tmp_path / main_name]
+    table = json.loads((tmp_path / main_name).read_text())
     assert table["models"]["pivot_r"]["level_1"] == 80.0 and table["models"]["rt1"]["mean"] == 40.0
-    assert not (tmp_path / "generalization.json").exists()
+    assert table["seed_set"] == seed_set
+    assert not (tmp_path / gen_name).exists()
     for model in cfg.models:
         for variation in cfg.variations[1:]:
             finish(model, variation, (2, 3, 4), 30.0)
-    assert pipeline.write_tables(cfg, "cmd")[-1] == tmp_path / "generalization.json"
-    gen = json.loads((tmp_path / "generalization.json").read_text())
+    assert pipeline.write_tables(cfg, "cmd")[-1] == tmp_path / gen_name
+    gen = json.loads((tmp_path / gen_name).read_text())
     assert gen["models"]["rt1"]["unseen_table"] == 30.0 and gen["models"]["pivot_r"]["seen"] == 80.0
+
+
+def test_only_the_dev_and_test_seed_sets_are_runs():
+    with pytest.raises(ValueError, match="seed_set must be dev or test"):
+        pipeline.RunConfig(seed_set="training")
+    assert "--seed 20000" in " ".join(pipeline.commands(pipeline.RunConfig(seed_set="test"))["evaluate"][0])
 
 
 def test_a_named_variant_keeps_its_own_files_and_passes_its_change_to_collect(tmp_path):

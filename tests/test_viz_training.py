@@ -180,7 +180,8 @@ def test_main_frame_beside_the_paper_and_bars(evaluations):
     table = main_table({name: out for name, (out, _) in evaluations.items()}, "smoke", "test")
     ours = vt.main_frame(table)
     assert list(ours.index) == ["expert (privileged)", "zeros"]
-    assert list(ours.columns) == ["Level 1", "Level 2", "Mean", "ms/step", "episodes/level"]
+    assert list(ours.columns) == ["Level 1", "Level 2", "Mean", "ms/step", "episodes/level", "privileged"]
+    assert list(ours["privileged"]) == ["yes", "no"]
     expert = evaluations["expert"][1]
     assert ours.loc["expert (privileged)", "Level 2"] == expert["success"]["level_2"]
     assert ours.loc["zeros", "ms/step"] == evaluations["zeros"][1]["ms_per_step"]["policy"]["mean"]

@@ -21,6 +21,8 @@ class CheckpointFacts:
     control_hz: float
     dataset_path: str
     dataset_content_id: str
+    config: dict          # the model's resolved ModelConfig, as trained
+    image_encoder: str    # the frozen image encoder's spec
 
 
 def read_checkpoint(path) -> CheckpointFacts:
@@ -40,7 +42,8 @@ def read_checkpoint(path) -> CheckpointFacts:
         for block in iter(lambda: f.read(1 << 20), b""):
             digest.update(block)
     return CheckpointFacts(path, digest.hexdigest(), str(ckpt["model"]), float(ckpt["control_hz"]),
-                           str(dataset["path"]), str(dataset["content_id"]))
+                           str(dataset["path"]), str(dataset["content_id"]), dict(ckpt.get("preset") or {}),
+                           str((ckpt.get("image_encoder") or {}).get("name", "")))
 
 
 def load_policy_runner(path: str):

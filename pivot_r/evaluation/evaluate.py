@@ -6,13 +6,13 @@ summary in `<out>/results.json`, and MeshCat replays of a success and a failure.
 """
 from __future__ import annotations
 
+import functools
 import json
 import math
 import pickle
 import sys
 import time
 from dataclasses import replace
-from importlib import import_module
 from pathlib import Path
 from typing import Callable
 
@@ -22,7 +22,8 @@ from tqdm import tqdm
 from pivot_r.sim.seeds import seed_set
 from pivot_r.core.io import write_json
 from pivot_r.dataset.collect import CollectError, OutputLock, worker_count
-from pivot_r.evaluation.checkpoints import checkpoint_policy, describe_factory
+from pivot_r.evaluation.inputs import policy_inputs, privileged
+from pivot_r.evaluation.checkpoints import checkpoint_policy, describe_factory, load_policy_runner, read_checkpoint
 from pivot_r.evaluation.episodes import EpisodeJob, EvalConfig, check_seeds, make_episode_jobs, training_data
 from pivot_r.evaluation.log import LOG_NAME, EvaluationError, open_log, read_log
 from pivot_r.evaluation.runner import EpisodeRunner
@@ -81,12 +82,27 @@ def _parser_privileged(name: str, records=()) -> bool:
     language-model parser is slow to load), or any episode record says the parser was handed the env's info
     (or reached for the process's objects: `vlm.isolated`). The records decide what a parser received, so a
     parser that made itself privileged during the run is labelled so."""
-    from pivot_r.vlm import PARSERS
+    from pivot_r.vlm import parser_class
     from pivot_r.vlm.base import is_privileged
 
-    module, cls = PARSERS[name].split(":")
-    return is_privileged(getattr(import_module(f"pivot_r.vlm.{module}"), cls)) or any(
+    return is_privileged(parser_class(name)) or any(
         bool(r.get("parser_privileged")) for r in records)
+
+
+def _parser_kwargs(parser: str, factory: Callable) -> dict:
+    """What the parser is built with in every runner. `perceived` sees with the policy's own image encoder (a
+    checkpoint's; SimCLIP's for any other policy), and its localiser maps are checked here, before any episode."""
+    if parser != "perceived":
+        return {}
+    from pivot_r.encoders import make_image_encoder
+    from pivot_r.inputs import maps
+
+    encoder = "simclip"
+    if isinstance(factory, functools.partial) and factory.func is load_policy_runner:
+        encoder = read_checkpoint(factory.args[0]).image_encoder
+    built = make_image_encoder(encoder)
+    maps.load(maps.default_path(built), built)  # MapsError (a ValueError) if they are missing or another encoder's
+    return {"encoder": encoder}
 
 
 def evaluate(policy_factory: Callable, out, config: EvalConfig | None = None, *, policy_id: str | None = None,
@@ -120,6 +136,8 @@ def evaluate(policy_factory: Callable, out, config: EvalConfig | None = None, *,
             raise ValueError(f"policy_factory {policy_id} cannot be sent to worker processes ({e}); use a class, a "
                              "top-level function or functools.partial of one, or workers=1") from None
     parser_privileged = _parser_privileged(cfg.parser)
+    inputs = policy_inputs(policy_factory, cfg.parser)
+    parser_kwargs = _parser_kwargs(cfg.parser, policy_factory)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     log = out / LOG_NAME
@@ -144,7 +162,7 @@ def evaluate(policy_factory: Callable, out, config: EvalConfig | None = None, *,
         settings = {"image_size": cfg.image_size, "control_hz": cfg.control_hz, "parser": cfg.parser,
                     "variation": cfg.variation, "phrasing": cfg.phrasing, "policy_factory": policy_factory,
                     "log": str(log), "push_ready_m": cfg.push_ready_m, "executor": cfg.executor,
-                    "rates": cfg.rates, "parser_latency_ms": cfg.parser_latency_ms,
+                    "rates": cfg.rates, "parser_latency_ms": cfg.parser_latency_ms, "parser_kwargs": parser_kwargs,
                     # one thread per episode runner, however many workers: the policies are small (a second
                     # thread saves little), and two threads on a core another job holds made a step 60x slower
                     "torch_threads": 1}
@@ -176,6 +194,8 @@ def evaluate(policy_factory: Callable, out, config: EvalConfig | None = None, *,
             "parser": {"name": cfg.parser, "privileged": parser_privileged,
                        "note": ("reads the simulator's own current primitive (info['primitive']): an upper bound"
                                 if parser_privileged else "")},
+            # every input that reaches the policy, and whether any of it comes from simulator state
+            "inputs": inputs, "privileged": privileged(inputs) or any(r["policy_privileged"] for r in records),
             "variation": cfg.variation, "phrasing": cfg.phrasing, "seed": cfg.seed, "seed_set": seed_set(cfg.seed),
             "executor": cfg.executor, **({"rates_hz": list(cfg.rates), "parser_latency_ms": cfg.parser_latency_ms}
                                          if cfg.executor == "ahe" else {}),

@@ -35,7 +35,7 @@ class EpisodeRunner:
         self.env = MiniWaveEnv(image_size=settings["image_size"], control_hz=settings["control_hz"],
                                phrasing=settings["phrasing"], **loosened)
         # on a thread of its own: the parser's call stack never holds this runner's frames (its env, its info)
-        self.parser = IsolatedParser(settings["parser"])
+        self.parser = IsolatedParser(settings["parser"], **settings.get("parser_kwargs", {}))
         self.policy = settings["policy_factory"]()
         self.privileged = bool(getattr(self.policy, "privileged", False))
         if self.privileged:

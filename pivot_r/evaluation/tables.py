@@ -111,10 +111,10 @@ def restrict_levels(summary: Mapping, levels: Sequence[int]) -> dict:
     return restricted
 
 
-def _table_header(summaries) -> dict:
+def _table_header(summaries, mixed_parsers: bool = False) -> dict:
     """The one parser every run of a table used, and the content ids of the datasets its models were trained on
-    (one, when they share their data as the pipeline's do). Runs of the training phrasings, or of mixed parsers,
-    are refused."""
+    (one, when they share their data as the pipeline's do). Runs of the training phrasings, or of mixed parsers
+    (unless `mixed_parsers`: each row then names its own), are refused."""
     trained = [s.get("command") or "a run" for s in summaries if s.get("phrasing", PHRASING) != PHRASING]
     if trained:
         raise ValueError(f"a table is of held-out phrasings; {trained[0]} used the training ones")
@@ -125,9 +125,9 @@ def _table_header(summaries) -> dict:
     if loosened:
         raise ValueError(f"a table is of the env's own progress checks; {loosened[0]} loosened close to (push)")
     parsers = {(s["parser"]["name"], s["parser"]["privileged"]) for s in summaries}
-    if len(parsers) != 1:
+    if len(parsers) != 1 and not mixed_parsers:
         raise ValueError(f"one table, one parser: these runs used {sorted(p for p, _ in parsers)}")
-    name, privileged = parsers.pop()
+    name, privileged = parsers.pop() if len(parsers) == 1 else ("per row", None)
     datasets = sorted({s["training_dataset"]["content_id"] for s in summaries if s.get("training_dataset")})
     seed_sets = {s.get("seed_set", seed_set(s.get("seed", DEFAULT_SEED))) for s in summaries}
     if len(seed_sets) != 1:
@@ -136,10 +136,21 @@ def _table_header(summaries) -> dict:
             "seed_set": seed_sets.pop()}
 
 
+def row_privilege(s: Mapping) -> dict:
+    """A row's inputs and whether any is privileged (docs/design.md §15). A summary written before results listed
+    their inputs has `inputs: None`, and is privileged if its policy or its parser was."""
+    inputs = s.get("inputs")
+    flag = s.get("privileged")
+    if flag is None:
+        flag = bool((s.get("policy") or {}).get("privileged") or s["parser"].get("privileged"))
+    return {"parser": s["parser"]["name"], "privileged": bool(flag), "inputs": inputs}
+
+
 def main_table(runs: Mapping[str, object], preset: str, command: str, record: bool = False) -> dict:
     """The paper's main table from one run per model: success (%) per level, mean, the policy's ms per step
-    (mean, as the paper's "average time for the model to execute one step") and episodes per level. A table of
-    `record` takes only runs on the `test` seeds (docs/design.md §15)."""
+    (mean, as the paper's "average time for the model to execute one step"), episodes per level, and the row's
+    parser, inputs and privilege. A table of `record` takes only runs on the `test` seeds (docs/design.md §15),
+    and its rows may use different parsers (PIVOT-R with `oracle` and with `perceived`)."""
     summaries = {name: load_summary(run) for name, run in runs.items()}
     if not summaries:
         raise ValueError("main_table needs at least one run")
@@ -151,9 +162,10 @@ def main_table(runs: Mapping[str, object], preset: str, command: str, record: bo
     for name, s in summaries.items():
         row = {f"level_{lv}": s["success"][f"level_{lv}"] for lv in s["levels"]}
         row.update(mean=s["success"]["mean"], ms_per_step=s["ms_per_step"]["policy"]["mean"],
-                   episodes_per_level=s["episodes_per_level"])
+                   episodes_per_level=s["episodes_per_level"], **row_privilege(s))
         models[name] = row
-    table = {"preset": preset, **_table_header(summaries.values()), "command": command, "models": models}
+    table = {"preset": preset, **_table_header(summaries.values(), mixed_parsers=record), "command": command,
+             "models": models}
     ours = summaries.get("pivot_r")
     if ours is not None and len(summaries) > 1 and has_outcomes(*summaries.values()):
         # the models played the same episodes: say how many each solved that PIVOT-R did not, and the other way

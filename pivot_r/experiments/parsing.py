@@ -26,6 +26,7 @@ from tqdm.auto import tqdm
 from pivot_r.core.command import recorded_command
 from pivot_r.core.io import write_json
 from pivot_r.core.outputs import ArgumentParser, OutputError, check_output_file
+from pivot_r.inputs.maps import MapsError
 from pivot_r.sim.seeds import episode_seed
 from pivot_r.core.config import RESULTS_DIR, smoke_or
 from pivot_r.sim import skills as skill_registry
@@ -173,6 +174,8 @@ def main(argv=None) -> int:
     p.add_argument("--variation", default=d.variation)
     p.add_argument("--control-hz", type=float, default=d.control_hz)
     p.add_argument("--model-dir", default=None, help="hf-vlm: a local transformers VLM directory")
+    p.add_argument("--encoder", default=None, help="perceived: the frozen image encoder (default: simclip)")
+    p.add_argument("--maps", default=None, help="perceived: its localiser maps (default: beside its checkpoint)")
     p.add_argument("--out", default=str(RESULTS_DIR / "parsing.json"),
                    help="results file; this parser's entry is replaced, other parsers' entries are kept")
     p.add_argument("--force", action="store_true",
@@ -182,6 +185,8 @@ def main(argv=None) -> int:
         p.error("--episodes, --rollouts and --every must be >= 1 and --seed >= 0")
     if args.parser == "hf-vlm" and not args.model_dir:
         p.error("--parser hf-vlm needs --model-dir (a local transformers vision-language model directory)")
+    if (args.encoder or args.maps) and args.parser != "perceived":
+        p.error("--encoder and --maps are the perceived parser's")
     if args.model_dir and not Path(args.model_dir).is_dir():
         p.error(f"--model-dir {args.model_dir}: no such directory")
     if len(set(args.levels)) != len(args.levels):
@@ -203,8 +208,11 @@ def main(argv=None) -> int:
         p.error(str(e))
     cfg = ParseEvalConfig(tuple(args.levels), args.episodes, args.rollouts, args.every, args.seed, args.variation,
                           args.control_hz)
-    kwargs = {"model_dir": args.model_dir} if args.model_dir else {}
-    entry = measure(args.parser, cfg, **kwargs)
+    kwargs = {k: v for k, v in (("model_dir", args.model_dir), ("encoder", args.encoder), ("maps", args.maps)) if v}
+    try:
+        entry = measure(args.parser, cfg, **kwargs)
+    except (MapsError, FileNotFoundError) as e:  # the perceived parser's encoder or maps are not there yet
+        p.error(str(e))
     entry["command"] = recorded_command("pivot_r.parse", argv)
     old.setdefault("parsers", {})[args.parser] = entry
     out.parent.mkdir(parents=True, exist_ok=True)

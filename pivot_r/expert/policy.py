@@ -25,6 +25,7 @@ class ExpertPolicy:
 
     name = "expert"
     privileged = True  # the harness calls attach(env) and the results say it was privileged
+    reads = (("simulator", "the env itself: object poses, contacts and the task's plan", True),)
 
     def __init__(self, config: ExpertConfig = ExpertConfig()):
         self.config = config
@@ -58,6 +59,7 @@ class ZeroPolicy:
 
     name = "zeros"
     privileged = False
+    reads = ()
 
     def reset(self) -> None:
         pass

@@ -26,10 +26,14 @@ def model_class(name: str) -> type[Policy]:
 
 
 def resolve_config(name: str, preset: ModelConfig, token_dim: int, text_dim: int) -> ModelConfig:
-    """The config a model is actually built with: the encoders' widths and the model's prompt default filled in."""
+    """The config a model is actually built with: the encoders' widths, the model's prompt default, and the perceived
+    target where the preset leaves it to the prompt (None: a model reads the parser's choice of target only if it
+    reads the parser's primitive) filled in."""
     cls = model_class(name)
     use_primitive = cls.default_use_primitive if preset.use_primitive is None else preset.use_primitive
-    return replace(preset, token_dim=int(token_dim), text_dim=int(text_dim), use_primitive=use_primitive)
+    perceived = use_primitive if preset.perceived_target is None else preset.perceived_target
+    return replace(preset, token_dim=int(token_dim), text_dim=int(text_dim), use_primitive=use_primitive,
+                   perceived_target=perceived)
 
 
 def make_model(name: str, preset: ModelConfig, token_dim: int, text_dim: int) -> Policy:

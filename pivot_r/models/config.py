@@ -49,8 +49,10 @@ class ModelConfig:
     #                                 S_{t-h+1..t} in the state MLP as they are: an ablation (README)
     privileged_target: bool = False  # the vector from the gripper to the current primitive's target, read from the
     #                                  simulator, joins each S_t: is perception the limit? (pivot_r.inputs.privileged)
-    perceived_target: bool = False  # the same vector, perceived: the named object's SimCLIP keypoint mapped to the
-    #                                 table, minus the gripper's state (pivot_r.inputs.perceived; needs SimCLIP tokens)
+    perceived_target: bool | None = False  # the same vector, perceived: the named object's SimCLIP keypoint mapped
+    #   to the table, minus the gripper's state (pivot_r.inputs.perceived; needs SimCLIP tokens). *Which* object is
+    #   named comes from the parser's primitive, so None gives it only to a model that reads the primitive (the cpu
+    #   preset: PIVOT-R alone); True gives the parser's choice to any model (a control, privileged with `oracle`)
     perceived_objects: bool = False  # every catalogue object's perceived offset from the gripper and in-view
     #                                  probability join each S_t: the perception of perceived_target without its
     #                                  choice of target, for models that read no primitive (pivot_r.inputs.perceived).
@@ -117,15 +119,16 @@ class ModelConfig:
             if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v <= high:
                 raise ValueError(f"ModelConfig.{name} must be an integer in [0, {high}] (token_dim {self.token_dim}), "
                                  f"not {v!r}")
-        for name in ("privileged_target", "perceived_target", "perceived_objects", "action_prompt",
+        for name in ("use_primitive", "perceived_target"):
+            if not (getattr(self, name) is None or isinstance(getattr(self, name), bool)):
+                raise ValueError(f"ModelConfig.{name} must be None, True or False, not {getattr(self, name)!r}")
+        for name in ("privileged_target", "perceived_objects", "action_prompt",
                      "waypoint_position", "scene_residual"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"ModelConfig.{name} must be True or False, not {getattr(self, name)!r}")
         if self.privileged_target and self.perceived_target:
             raise ValueError("ModelConfig: privileged_target and perceived_target are two versions of one input; "
                              "choose one")
-        if not (self.use_primitive is None or isinstance(self.use_primitive, bool)):
-            raise ValueError(f"ModelConfig.use_primitive must be None, True or False, not {self.use_primitive!r}")
         return self
 
     @property
@@ -141,7 +144,7 @@ class ModelConfig:
     @property
     def localises(self) -> bool:
         """Does the model map SimCLIP keypoints to table positions (and so carry the localiser's maps)?"""
-        return self.perceived_target or self.perceived_objects
+        return bool(self.perceived_target or self.perceived_objects)
 
     @property
     def ffn_hidden(self) -> int:
@@ -171,17 +174,19 @@ PAPER = ModelConfig()
 # than overfit, and dropout costs a tenth of a CPU training step.
 # One-hot bin targets, as RT-1 and the paper. Soft ones (--set label_sigma=0.02) helped PIVOT-R learn one skill
 # from 800 demos, but did not change the full run's four models beyond noise (README, "Soft bin targets").
-# Two declared deviations from the paper's inputs, each chosen by an ablation (README, "The cpu preset's two
-# deviations"); --set perceived_target=false --set primitive_lag=0 gives the paper's inputs back:
-#  - perceived_target: every model also reads where the primitive's target is, from SimCLIP's own keypoint of it.
-#    On the paper's inputs alone the four models picked in 1 of 112 held-out episodes and moved near in 0 of 96:
-#    an encoder pretrained for 30 CPU minutes is no web-scale CLIP.
+# Two declared deviations from the paper's inputs, each chosen by an ablation (docs/lab_notebook.md, "The cpu
+# preset's two deviations"); --set perceived_target=false --set primitive_lag=0 gives the paper's inputs back:
+#  - perceived_target: PIVOT-R, the one model that reads the parser's primitive, also reads where that primitive's
+#    target is, from SimCLIP's own keypoint of it (None: only a model that reads the primitive). On the paper's
+#    inputs alone the four models picked in 1 of 112 held-out episodes and moved near in 0 of 96: an encoder
+#    pretrained for 30 CPU minutes is no web-scale CLIP. The baselines read images, states and the instruction, as
+#    in the paper: the target's identity comes from the parser, and the parser's plan is PIVOT-R's, not theirs.
 #  - primitive_lag=10: trained on primitive texts up to 1 s stale, PIVOT-R no longer waits at a finished primitive
 #    for its text to change (at test time it changes only once the primitive is done). Training only.
 CPU = ModelConfig(
     scene_layers=4, action_layers=2, d_model=128, heads=4, ffn_mult=2.0, dropout=0.0, history=3,
     token_dim=340, text_dim=384,    # SimCLIP tokens (256 ViT + 6 keypoint channels x 14 keypoints) and MiniLM tokens
-    perceived_target=True, primitive_lag=10,
+    perceived_target=None, primitive_lag=10,
     lr=5e-4, weight_decay=0.01, warmup_steps=300, batch_size=64, steps=5000,
     log_every=10, eval_every=500, val_batches=20, checkpoint_every=250,
 )

@@ -4,6 +4,8 @@ pipeline's check of every --set before its first stage).
 """
 from __future__ import annotations
 
+from dataclasses import replace
+
 import os
 from pathlib import Path
 
@@ -40,7 +42,7 @@ def preset_config(preset: str, settings=(), **flags) -> ModelConfig:
     cfg = get_preset(preset)
     changes = dict(parse_setting(cfg, s) for s in settings)
     try:
-        return cfg.override(**changes).override(**flags)
+        return replace(cfg, **changes).override(**flags)  # a --set of none is a value; a flag's None is "not given"
     except ValueError as e:
         given = [f"--set {s}" for s in settings] + [f"--{k.replace('_', '-')} {v}" for k, v in flags.items()
                                                     if v is not None]
@@ -78,10 +80,13 @@ def check_arguments(args) -> ModelConfig:
         raise ValueError(f"--seed must be >= 0, not {args.seed}")
     if args.device == "cuda" and not torch.cuda.is_available():
         raise ValueError("--device cuda was asked for, but torch sees no CUDA device")
-    if cfg.localises and args.image_encoder.split(":")[0] != "simclip":
+    from pivot_r.models import resolve_config
+
+    if resolve_config(args.model, cfg, cfg.token_dim, cfg.text_dim).localises and \
+            args.image_encoder.split(":")[0] != "simclip":
         # the localiser reads SimCLIP's keypoint channels; another encoder's last channels would be read as if
         # they were keypoints, silently
-        raise ValueError(f"perceived_target (on in the cpu preset) and perceived_objects read SimCLIP's "
+        raise ValueError(f"perceived_target (PIVOT-R's in the cpu preset) and perceived_objects read SimCLIP's "
                          f"keypoints, which {args.image_encoder} has none of: use --image-encoder simclip, or --set "
                          "perceived_target=false (and perceived_objects=false) for the paper's inputs")
     dataset = Path(args.dataset)

@@ -310,7 +310,8 @@ def _titled(df: pd.DataFrame) -> pd.DataFrame:
 
 def main_frame(table: Mapping, columns: Sequence[str] | None = None) -> pd.DataFrame:
     """main_table.json (or `evaluate.main_table`'s dict) as a DataFrame: one row per model, success in %.
-    `columns` default: the levels any model has, then mean, ms_per_step and episodes_per_level."""
+    `columns` default: the levels any model has, then mean, ms_per_step and episodes_per_level. A table whose rows
+    say whether they read anything privileged gets a last column, "privileged" ("yes" / "no")."""
     models = table.get("models") or {}
     if not models:
         raise ValueError("the table holds no models")
@@ -318,7 +319,10 @@ def main_frame(table: Mapping, columns: Sequence[str] | None = None) -> pd.DataF
         levels = [c for c in LEVEL_COLUMNS if any(c in row for row in models.values())]
         columns = (*levels, "mean", "ms_per_step", "episodes_per_level")
     rows = {label(m): {c: (np.nan if row.get(c) is None else row[c]) for c in columns} for m, row in models.items()}
-    return _titled(pd.DataFrame.from_dict(rows, orient="index")[list(columns)].astype(float))
+    frame = _titled(pd.DataFrame.from_dict(rows, orient="index")[list(columns)].astype(float))
+    if any("privileged" in row for row in models.values()):
+        frame["privileged"] = ["yes" if row.get("privileged") else "no" for row in models.values()]
+    return frame
 
 
 def generalization_frame(table: Mapping) -> pd.DataFrame:

@@ -2,6 +2,7 @@
 
     oracle    privileged: the simulator's own current primitive (upper bound)
     grounded  instruction + object list (perfect perception) + robot state; MiniLM for meaning, rules for space
+    perceived grounded's grammar over the objects SimCLIP sees in the image: nothing privileged
     smollm    the paper's three-round dialogue with the bundled SmolLM2-135M (text only)
     hf-vlm    the same prompts with the image, for a local transformers vision-language model directory
 
@@ -21,6 +22,7 @@ The modules, one concept each (read a parser's module first; it names the others
         relations     side / size selectors and relations to an anchor object
         encoder       the bundled MiniLM sentence encoder, for meaning
       tracking      progress through the plan from observations, with sim.progress's thresholds
+    perceived     grounded on the objects the frozen image encoder sees (inputs.maps places them)
     llm           smollm and hf-vlm: the paper's three-round dialogue
       prompts       the rounds' prompts
       reply         a model's answer read as a primitive, or a reason
@@ -38,18 +40,24 @@ from pivot_r.vlm.base import NoMatchingObject, Observation, Parse, PrimitivePars
 PARSERS: dict[str, str] = {
     "oracle": "oracle:OracleParser",
     "grounded": "grounded:GroundedParser",
+    "perceived": "perceived:PerceivedParser",
     "smollm": "llm:SmolLMParser",
     "hf-vlm": "llm:HFVLMParser",
 }
 
 
-def make_parser(name: str, **kwargs) -> PrimitiveParser:
-    """A fresh parser by name; keyword arguments go to its constructor (e.g. `model_dir=` for hf-vlm)."""
+def parser_class(name: str) -> type[PrimitiveParser]:
+    """A parser's class by name, without building it (its `privileged` and `reads` can be read at no cost)."""
     if name not in PARSERS:
         raise ValueError(f"unknown parser {name!r}; choose one of: {', '.join(PARSERS)}")
     module, cls = PARSERS[name].split(":")
-    return getattr(import_module(f".{module}", __name__), cls)(**kwargs)
+    return getattr(import_module(f".{module}", __name__), cls)
 
 
-__all__ = ["PARSERS", "make_parser", "NoMatchingObject", "Observation", "Parse", "PrimitiveParser", "TaskPlan",
+def make_parser(name: str, **kwargs) -> PrimitiveParser:
+    """A fresh parser by name; keyword arguments go to its constructor (e.g. `model_dir=` for hf-vlm)."""
+    return parser_class(name)(**kwargs)
+
+
+__all__ = ["PARSERS", "make_parser", "parser_class", "NoMatchingObject", "Observation", "Parse", "PrimitiveParser", "TaskPlan",
            "is_privileged", "observe"]

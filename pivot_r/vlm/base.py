@@ -163,6 +163,9 @@ class PrimitiveParser(metaclass=_ParserType):
 
     name: str = "parser"
     privileged: bool = False               # reads the simulator's progress (results must say so)
+    # What the parser reads, as results list it: (input, its source, whether it comes from simulator state). A
+    # parser with any privileged input makes its primitive, and what is derived from it, privileged.
+    reads: tuple[tuple[str, str, bool], ...] = ()
 
     def __init__(self):
         self.failures = 0                  # replies that could not be used, since construction

@@ -155,6 +155,9 @@ class GroundedParser(PrimitiveParser):
 
     name = "grounded"
     privileged = False
+    reads = (("instruction", "the episode's instruction", False),
+             ("objects", "info['objects']: every object's true name and position (perfect perception)", True),
+             ("state", "proprioception: the end effector's pose and gripper opening", False))
 
     def reset(self) -> None:
         super().reset()

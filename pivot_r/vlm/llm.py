@@ -377,6 +377,9 @@ class SmolLMParser(DialogueParser):
     (perfect perception), the robot's state from `obs.state`."""
 
     name = "smollm"
+    reads = (("instruction", "the episode's instruction", False),
+             ("objects", "info['objects'] in words: every object's true name and position", True),
+             ("state", "proprioception: the end effector's pose and gripper opening", False))
 
     def __init__(self, config: LLMConfig | None = None):
         # Without the worked examples by default. On 6 expert episodes (one per skill family, levels 1-4),
@@ -391,6 +394,10 @@ class HFVLMParser(DialogueParser):
     """Any local transformers vision-language model (`model_dir`): the same prompts with the policy image."""
 
     name = "hf-vlm"
+    reads = (("instruction", "the episode's instruction", False),
+             ("image", "the policy camera", False),
+             ("objects", "info['objects'] in words, when LLMConfig.scene or name_targets asks for it", True),
+             ("state", "proprioception: the end effector's pose and gripper opening", False))
 
     def __init__(self, model_dir: str | os.PathLike | None = None, config: LLMConfig | None = None):
         if model_dir is None:

@@ -7,6 +7,7 @@ from pivot_r.vlm.base import Observation, Parse, PrimitiveParser, TaskPlan
 class OracleParser(PrimitiveParser):
     name = "oracle"
     privileged = True
+    reads = (("progress", "info['plan'] and info['primitive']: the simulator's own plan and progress", True),)
 
     def parse(self, obs: Observation) -> Parse:
         info = obs.info

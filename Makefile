@@ -10,6 +10,8 @@ STAMP   := $(VENV)/.installed
 SMOLLM2 := 0.1.2
 export MUJOCO_GL ?= egl
 export PIP_DISABLE_PIP_VERSION_CHECK := 1
+# test processes (pytest-xdist): one per core by default; JOBS=1 runs the tests in this process
+JOBS    ?= auto
 
 .PHONY: setup demo test test-unit test-notebooks check-notebooks bench browser egl strip clean-data
 
@@ -54,10 +56,10 @@ demo: setup
 test: setup browser check-notebooks test-unit test-notebooks
 
 test-unit: setup
-	PIVOT_R_SMOKE=1 $(PYTHON) -m pytest tests -q
+	PIVOT_R_SMOKE=1 $(PYTHON) -m pytest tests -q -n $(JOBS)
 
 test-notebooks: setup
-	PIVOT_R_SMOKE=1 $(PYTHON) -m pytest --nbmake --nbmake-timeout=1200 notebooks -q
+	PIVOT_R_SMOKE=1 $(PYTHON) -m pytest --nbmake --nbmake-timeout=1200 notebooks -q -n $(JOBS)
 
 # Notebooks are committed without outputs (nbstripout); CI fails otherwise.
 check-notebooks: setup

@@ -1,10 +1,12 @@
 """The perceived target: where the current primitive's target is, read from SimCLIP's keypoint of that object.
 
-The non-privileged counterpart of `pivot_r.inputs.privileged`, for `ModelConfig.perceived_target`. The privileged
+The perceived counterpart of `pivot_r.inputs.privileged`, for `ModelConfig.perceived_target`. The privileged
 ablation showed that the pushes, *move near* and the knock-over work once the policy knows where the target is
-(README). Here nothing at test time comes from the simulator: the target is the catalogue object the primitive's
-text names (`target_index`), its image location (u, v) is the keypoint SimCLIP's frozen tokens carry for that
-object (the frame-level channels of every token, `pivot_r.encoders.simclip`), and a per-object quadratic map,
+(docs/lab_notebook.md). The position never comes from the simulator; the identity comes from the parser: the target
+is the catalogue object the primitive's text names (`target_index`). So with the `oracle` parser this input is
+privileged (docs/design.md §15), and with the `perceived` parser it is not. The target's image location (u, v) is
+the keypoint SimCLIP's frozen tokens carry for that object (the frame-level channels of every token,
+`pivot_r.encoders.simclip`), and a per-object quadratic map,
 fitted on the training demos' frames, takes (u, v) to a world position. The gripper's own position is the
 proprioceptive state S_t[:3]. Primitives on the door have no keypoint: their offset is zero, and the primitive
 text tells the policy so.

@@ -2,6 +2,7 @@
 
     collect   the dataset (>= 50 demos per skill and level, 224 px, 10 Hz, training phrasings)
     pretrain  SimCLIP on MiniWave frames (captions + dense simulator targets), the frozen image encoder
+    maps      the localiser's maps for that SimCLIP (the perceived parser's object positions)
     probe     does the frozen encoder see where things are? (data/results/encoder_probe.json)
     train     PIVOT-R and the three baselines on the same cached features, data and budget
     evaluate  closed loop, held-out seeds and phrasings: levels 1-4 (main table) and levels 2-4 under each
@@ -41,7 +42,7 @@ from pivot_r.core.config import DATA_DIR, RESULTS_DIR
 from pivot_r.dataset.waypoints import POLICIES
 from pivot_r.sim.seeds import SEED_SETS
 
-STAGES = ("collect", "pretrain", "probe", "train", "evaluate", "tables")
+STAGES = ("collect", "pretrain", "maps", "probe", "train", "evaluate", "tables")
 # RunConfig fields that do not change a run's results (where files go, how many processes, what is evaluated)
 NOT_RESULTS = ("name", "dataset", "python", "workers", "train_procs", "models", "variations")
 
@@ -152,6 +153,19 @@ def simclip_checkpoint() -> Path:
     return DATA_DIR / "checkpoints" / "simclip.pt"
 
 
+def maps_fitted(simclip: Path) -> bool:
+    """Whether the localiser maps beside a SimCLIP checkpoint exist and were fitted for it as it is now."""
+    from pivot_r.encoders.base import sha256_file
+
+    maps = simclip.with_suffix(".maps.json")
+    if not (simclip.is_file() and maps.is_file()):
+        return False
+    try:
+        return json.loads(maps.read_text())["encoder"]["checkpoint"] == sha256_file(simclip)
+    except (ValueError, KeyError, TypeError):
+        return False
+
+
 def unfinished_encoder(cfg: RunConfig) -> str | None:
     """Why the run's SimCLIP is not ready to train on (a pretraining cut short), or None. The pretrain stage saves
     its checkpoint as it goes, so a --stages train alone could otherwise train on a half-pretrained encoder."""
@@ -184,7 +198,7 @@ def changed_runs(cfg: RunConfig) -> list[str]:
     settings make it, is not the one the checkpoint was trained with. Training would resume such a checkpoint in
     place (a new budget of steps is a legal resume) and its evaluations, which name the checkpoint, could then
     never resume: such a run needs its own --name. One line per model."""
-    from pivot_r.models import model_class
+    from pivot_r.models import resolve_config
     from pivot_r.models.config import ModelConfig
     from pivot_r.training.checkpoint import load_checkpoint
     from pivot_r.training.settings import check_settings as check_train_settings
@@ -199,9 +213,9 @@ def changed_runs(cfg: RunConfig) -> list[str]:
             saved = ModelConfig.from_dict(ck["preset"]).to_dict()
         except Exception:
             continue  # a checkpoint that cannot be read: the train stage says why, in one line
-        new = check_train_settings(cfg.preset, cfg.overrides_for(m)).to_dict()
-        if new["use_primitive"] is None:  # what the model resolves it to, as its checkpoint records
-            new["use_primitive"] = model_class(m).default_use_primitive
+        # as the model resolves it (its prompt and perceived-target defaults), which is what its checkpoint records
+        new = resolve_config(m, check_train_settings(cfg.preset, cfg.overrides_for(m)), saved["token_dim"],
+                             saved["text_dim"]).to_dict()
         differ = [k for k in new if k not in ("token_dim", "text_dim") and new[k] != saved.get(k)]
         if differ:
             detail = ", ".join(f"{k} {saved.get(k)!r} there, {new[k]!r} here" for k in differ)
@@ -231,6 +245,10 @@ def commands(cfg: RunConfig) -> dict[str, list[list[str]]]:
         out["pretrain"].append([*py, "pivot_r.encoders.pretrain", "--steps", str(cfg.pretrain_steps),
                                 "--frames", "20000", "--bank-workers", str(cfg.workers), "--threads",
                                 str(cfg.workers), "--out", str(simclip), "--resume"])
+    if cfg.encoder == "simclip" and not maps_fitted(simclip):
+        # the perceived parser's localiser maps, fitted for this SimCLIP (again whenever SimCLIP changes)
+        out["maps"].append([*py, "pivot_r.inputs.maps", "--dataset", str(cfg.dataset), "--encoder", "simclip",
+                            "--out", str(simclip.with_suffix(".maps.json"))])
     probe = RESULTS_DIR / "encoder_probe.json"
     # the probes are the main run's results: a variant (its own --encoder included) never rewrites them
     if not cfg.name and (not probe.exists() or cfg.encoder not in json.loads(probe.read_text()).get("encoders", {})):

@@ -147,6 +147,10 @@ def test_a_set_that_changes_a_trained_run_needs_its_own_name(tmp_path, monkeypat
     assert pipeline.main(["--dry-run", "--models", "pivot_r"]) == 0  # its own settings: resumes as before
     assert pipeline.main(["--dry-run", "--models", "pivot_r", "--name", "s40", "--set", "steps=40"]) == 0
     assert "checkpoints/cpu-s40/pivot_r" in capsys.readouterr().out
+    # a GR-1 trained before the cpu preset gave the parser's target to PIVOT-R alone is another run now
+    _fake_checkpoint(pipeline.RunConfig().ckpt("gr1"), "gr1", perceived_target=True)
+    line = refused(capsys, lambda: pipeline.main(["--dry-run", "--models", "gr1"]))
+    assert "perceived_target True there, False here" in line
 
 
 # ------------------------------------------------------------------------------------- 2. one writer per output

@@ -140,6 +140,9 @@ def test_tables_from_a_measurement(oracle_entry):
     assert list(acc.index) == [("oracle (privileged)", 1), ("grounded", 2)]
     assert acc.loc[("oracle (privileged)", 1), "current primitive"] == 100.0   # the oracle is its own truth
     assert acc.loc[("grounded", 2), "target"] == 75.0 and (acc["source"] == "live").all()
+    # grounded never receives info, but its object list is the simulator's: a simulator input all the same
+    assert list(acc["simulator input"]) == ["yes", "yes"]
+    assert vp.accuracy_table({"perceived": fake})["simulator input"].tolist() == ["no"]
     lat = vp.latency_table({"oracle": oracle_entry, "grounded": fake})
     assert lat.loc["grounded", "unusable %"] == pytest.approx(30.0)
     assert lat.loc["oracle (privileged)", "calls"] == oracle_entry["calls"] > 0

@@ -134,6 +134,8 @@ def measure(parser_name: str, cfg: ParseEvalConfig, progress: bool = True, **par
             levels[str(level)] = row
     env.close()
     return {"privileged": bool(parser.privileged or parser.received_info), "levels": levels,
+            # what it reads, and whether any of it is derived from simulator state (docs/design.md §15)
+            "reads": [{"name": n, "source": src, "privileged": p} for n, src, p in parser.reads],
             "latency_ms": {"p50": float(np.percentile(latencies, 50)), "p95": float(np.percentile(latencies, 95)),
                            "calls": len(latencies)},
             "failures": parser.failures, "calls": parser.calls,

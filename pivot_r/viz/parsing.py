@@ -25,7 +25,8 @@ METRICS: dict[str, str] = {"skill_acc": "skill", "target_acc": "target", "primit
 # so the object under a mark stays visible. Parsers not listed get a tab10 colour.
 STYLES: dict[str, dict] = {
     "oracle": dict(marker="o", color="#2ca02c", size=520, label="oracle (privileged)"),
-    "grounded": dict(marker="x", color="#ff7f0e", size=130, label="grounded"),
+    "grounded": dict(marker="x", color="#ff7f0e", size=130, label="grounded (the simulator's object list)"),
+    "perceived": dict(marker="^", color="#1f77b4", size=150, label="perceived"),
     "smollm": dict(marker="+", color="#e377c2", size=220, label="smollm"),
     "hf-vlm": dict(marker="1", color="#17becf", size=220, label="hf-vlm"),
 }
@@ -185,12 +186,24 @@ def progress_figure(plan: Sequence[Primitive], simulator: Sequence[int],
 
 
 # ------------------------------------------------------------------------------------------- accuracy
+def reads_simulator(name: str, entry: Mapping) -> bool:
+    """Whether a parser reads anything derived from simulator state: its class's declared `reads` (the `grounded`
+    and `smollm` object list counts, docs/design.md §15), or its entry's `privileged` for a parser not known here."""
+    from pivot_r.vlm import PARSERS, parser_class
+
+    if name in PARSERS:
+        return any(privileged for *_, privileged in parser_class(name).reads)
+    return bool(entry.get("privileged"))
+
+
 def accuracy_table(parsers: Mapping[str, dict], source: str = "") -> pd.DataFrame:
-    """parsing.json's `parsers` (or a `measure()` entry per name) as one row per parser and level."""
+    """parsing.json's `parsers` (or a `measure()` entry per name) as one row per parser and level; "simulator
+    input" says whether the parser reads anything derived from simulator state."""
     rows = []
     for name, entry in parsers.items():
         for level, r in sorted(entry["levels"].items()):
             rows.append({"parser": name + (" (privileged)" if entry.get("privileged") else ""), "level": int(level),
+                         "simulator input": "yes" if reads_simulator(name, entry) else "no",
                          **{label: r.get(key) for key, label in METRICS.items()},
                          "instructions": r.get("n"), "rollout steps": r.get("primitive_steps"),
                          **({"source": source} if source else {})})

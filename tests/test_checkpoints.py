@@ -19,7 +19,7 @@ import pytest
 import torch
 
 from pivot_r.core.io import save_torch
-from pivot_r.experiments.corruption import tensor_records
+from pivot_r.experiments.corruption_checkpoints import tensor_records
 from pivot_r.training import train as tr
 from pivot_r.training.checkpoint import (DIGEST_KEY, FORMAT, VERSION, CheckpointError, content_digest,
                                          load_checkpoint, save_checkpoint)

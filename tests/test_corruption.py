@@ -1,4 +1,4 @@
-"""The corruption campaign, reduced: a few trials of every attack, and none may be silent or raw."""
+"""The corruption campaigns (dataset and checkpoint), reduced: a few trials of every attack, none silent or raw."""
 from __future__ import annotations
 
 import json
@@ -9,8 +9,9 @@ import h5py
 import numpy as np
 import pytest
 
-from pivot_r.experiments import corruption
 from pivot_r.dataset import format as dataset_format
+from pivot_r.experiments import attacks, corruption
+from pivot_r.experiments import corruption_checkpoints as ckpt_campaign
 
 
 @pytest.fixture(scope="module")
@@ -57,22 +58,22 @@ def test_a_crashing_reader_counts_as_raw(inputs, tmp_path):
     def crash(path):
         import os
         os._exit(3)  # as a segfault inside the HDF5 library would end the reader
-    trial = corruption.Trial("crash", "test", read=crash)
-    outcome, message = corruption.run_trial(trial, pristine, tmp_path)
+    trial = attacks.Trial("crash", "test", read=crash)
+    outcome, message = attacks.run_trial(trial, pristine, tmp_path, corruption._child)
     assert outcome == "raw_exception" and "died" in message
 
 
 # ------------------------------------------------------------------------------------ policy checkpoints
 @pytest.fixture(scope="module")
 def checkpoint_run(tmp_path_factory):
-    return corruption.build_checkpoint(tmp_path_factory.mktemp("ckpt_campaign"))
+    return ckpt_campaign.build_checkpoint(tmp_path_factory.mktemp("ckpt_campaign"))
 
 
 def test_reduced_checkpoint_campaign_refuses_everything(checkpoint_run, tmp_path, monkeypatch, capsys):
-    monkeypatch.setattr(corruption, "build_checkpoint", lambda workdir: checkpoint_run)
+    monkeypatch.setattr(ckpt_campaign, "build_checkpoint", lambda workdir: checkpoint_run)
     out = tmp_path / "corruption_checkpoints.json"
-    rc = corruption.main(["--checkpoints", "--out", str(out), "--flips", "3", "--zero-blocks", "3",
-                          "--truncations", "3", "--cli-checks", "2"])
+    rc = ckpt_campaign.main(["--out", str(out), "--flips", "3", "--zero-blocks", "3", "--truncations", "3",
+                             "--cli-checks", "2"])
     report = json.loads(out.read_text())
     assert report["failures"] == [] and rc == 0, capsys.readouterr().out
     assert report["totals"]["silent"] == 0 and report["totals"]["raw_exception"] == 0
@@ -81,7 +82,7 @@ def test_reduced_checkpoint_campaign_refuses_everything(checkpoint_run, tmp_path
                 "hostile_pickle", "predates_digest", "edited_not_resigned", "other_version"}
     assert set(report["attacks"]) == expected
     for name, c in report["attacks"].items():
-        assert c["trials"] == sum(c[o] for o in corruption.CKPT_OUTCOMES) > 0, name
+        assert c["trials"] == sum(c[o] for o in ckpt_campaign.CKPT_OUTCOMES) > 0, name
         if name != "flip_any_byte":  # a flip in a zip field torch ignores may be harmless; none other may
             assert c["refused"] == c["trials"], name
     assert report["attacks"]["flip_weight_byte"]["trials"] == 3
@@ -91,7 +92,7 @@ def test_reduced_checkpoint_campaign_refuses_everything(checkpoint_run, tmp_path
         for command in ("evaluate", "train_resume"):
             run = cli["runs"][name][command]
             assert run["rc"] == 1 and len(run["stderr"]) == 1 and "<tmp>/cli_run/last.pt: " in run["stderr"][0]
-    assert report["command"].startswith("python -m pivot_r.experiments.corruption --checkpoints")
+    assert report["command"].startswith("python -m pivot_r.experiments.corruption_checkpoints --out")
     assert report["runtime_s"] > 0 and report["checkpoint"]["weight_bytes"] > 0
     assert "raw_exception" in capsys.readouterr().out  # the table was printed
 
@@ -102,16 +103,16 @@ def test_the_checkpoint_classifier_sees_silent_loads(checkpoint_run, tmp_path, m
     import torch
 
     pristine = checkpoint_run["checkpoint"]
-    reference = corruption.load_checkpoint(pristine)
-    weight = next(r for r in corruption.tensor_records(pristine, reference)
+    reference = ckpt_campaign.load_checkpoint(pristine)
+    weight = next(r for r in ckpt_campaign.tensor_records(pristine, reference)
                   if (r["tensor"] or "").startswith("model_state."))
-    trial = corruption.Trial("flip", "test", corruption._xor(weight["offset"] + 1, np.array([0x40], np.uint8)))
-    monkeypatch.setattr(corruption, "_CKPT_REFERENCE", reference)
-    assert corruption.run_checkpoint_trial(trial, pristine, tmp_path)[0] == "refused"
-    monkeypatch.setattr(corruption, "load_checkpoint", lambda p: torch.load(p, weights_only=True))
-    assert corruption.run_checkpoint_trial(trial, pristine, tmp_path)[0] == "silent"
-    assert corruption.run_checkpoint_trial(corruption.Trial("none", "pristine"), pristine, tmp_path)[0] == "harmless"
-    hostile = corruption.Trial("hostile", "bare", corruption._write_bytes(
-        corruption.pickle.dumps(corruption._Hostile(tmp_path / corruption.RAN_MARKER), protocol=2)))
-    monkeypatch.setattr(corruption, "load_checkpoint", lambda p: corruption.pickle.loads(Path(p).read_bytes()))
-    assert corruption.run_checkpoint_trial(hostile, pristine, tmp_path)[0] == "silent"
+    trial = attacks.Trial("flip", "test", attacks.xor(weight["offset"] + 1, np.array([0x40], np.uint8)))
+    monkeypatch.setattr(ckpt_campaign, "_CKPT_REFERENCE", reference)
+    assert ckpt_campaign.run_checkpoint_trial(trial, pristine, tmp_path)[0] == "refused"
+    monkeypatch.setattr(ckpt_campaign, "load_checkpoint", lambda p: torch.load(p, weights_only=True))
+    assert ckpt_campaign.run_checkpoint_trial(trial, pristine, tmp_path)[0] == "silent"
+    assert ckpt_campaign.run_checkpoint_trial(attacks.Trial("none", "pristine"), pristine, tmp_path)[0] == "harmless"
+    hostile = attacks.Trial("hostile", "bare", ckpt_campaign._write_bytes(
+        ckpt_campaign.pickle.dumps(ckpt_campaign._Hostile(tmp_path / ckpt_campaign.RAN_MARKER), protocol=2)))
+    monkeypatch.setattr(ckpt_campaign, "load_checkpoint", lambda p: ckpt_campaign.pickle.loads(Path(p).read_bytes()))
+    assert ckpt_campaign.run_checkpoint_trial(hostile, pristine, tmp_path)[0] == "silent"

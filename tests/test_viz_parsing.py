@@ -174,3 +174,13 @@ def test_reading_table_never_raises():
     assert table.loc["ok", "read as"] == "grasp the apple"
     assert all(table.loc[k, "read as"].startswith("FAILURE") for k in ("garbage", "none", "number", "long"))
     assert table["reply"].str.len().max() <= 58
+
+
+def test_the_perception_table_counts_misses_false_detections_and_errors():
+    truth = [{"name": "apple", "position": [0.0, 0.0, 0.8]}, {"name": "cola can", "position": [0.1, 0.0, 0.8]}]
+    seen = [{"name": "apple", "position": [0.0, 0.03, 0.84], "in_view": 0.9},
+            {"name": "tennis ball", "position": [0.2, 0.0, 0.8], "in_view": 0.6}]
+    t = vp.perception_table(seen, truth)
+    assert list(t.index) == ["apple", "cola can", "tennis ball"]
+    assert t.loc["apple", "error cm"] == pytest.approx(5.0) and t.loc["cola can", "seen"] == "no"
+    assert t.loc["tennis ball", "in the scene"] == "no" and np.isnan(t.loc["tennis ball", "error cm"])

@@ -288,3 +288,21 @@ def reading_table(replies: Sequence[tuple[str, object]], objects: Sequence[dict]
 
 __all__ = ["STYLES", "METRICS", "target_point", "mark_targets", "label_objects", "tag_targets", "scene_answers", "plan_index",
            "progress_figure", "accuracy_table", "latency_table", "accuracy_bars", "reading_table"]
+
+
+def perception_table(seen: Sequence[Mapping], truth: Sequence[Mapping]) -> pd.DataFrame:
+    """What the `perceived` parser lists (`PerceivedParser.see`) against the simulator's object list: for every
+    object in either, whether it is in the scene, whether it was seen (with the head's in-view probability) and
+    how far the perceived position is from the true one (cm)."""
+    seen_by = {o["name"]: o for o in seen}
+    rows = []
+    for o in truth:
+        s = seen_by.pop(o["name"], None)
+        rows.append({"object": o["name"], "in the scene": "yes", "seen": "yes" if s else "no",
+                     "in view p": s["in_view"] if s else np.nan,
+                     "error cm": 100 * float(np.linalg.norm(np.subtract(s["position"], o["position"]))) if s
+                     else np.nan})
+    for name, s in seen_by.items():  # seen, but not there: a false detection
+        rows.append({"object": name, "in the scene": "no", "seen": "yes", "in view p": s["in_view"],
+                     "error cm": np.nan})
+    return pd.DataFrame(rows).set_index("object")

@@ -213,3 +213,22 @@ def test_evaluate_runs_a_checkpoint_under_ahe_and_records_its_rates(pick_cache, 
     assert summary["episodes"] == 1 and not summary["parser"]["privileged"]
     with pytest.raises(SystemExit):  # the action module runs at the control rate
         ev.main([*args, "--executor", "ahe", "--rates", "1", "3", "30", "--out", str(tmp_path / "bad")])
+
+    # ahe.json: the same checkpoint and episodes in sync beside AHE, with the bench's step times
+    from pivot_r.bench import ahe as bench
+    from pivot_r.experiments import ahe_success
+
+    assert ev.main([*args, "--out", str(tmp_path / "sync")]) == 0
+    assert bench.main(["--presets", "cpu", "--parsers", "grounded", "--seconds", "1", "--sync-steps", "2",
+                       "--out", str(tmp_path / "bench.json")]) == 0
+    doc_path = tmp_path / "ahe.json"
+    assert ahe_success.main(["--sync", str(tmp_path / "sync"), "--ahe", str(tmp_path / "ahe"), "--bench",
+                             str(tmp_path / "bench.json"), "--out", str(doc_path)]) == 0
+    doc = json.loads(doc_path.read_text())
+    assert set(doc["success"]) == {"sync", "ahe"} and doc["success"]["ahe"]["episodes_per_level"] == 1
+    assert doc["rates_hz"] == pytest.approx({"parser": 1.0, "scene": 10 / 3, "action": 10.0})
+    assert doc["timing"]["grounded"]["ratio"] > 0 and doc["control_step_p95_ms"] > 0
+    assert doc["seed_set"] == "dev" and doc["paired"]["episodes"] == 1
+    with pytest.raises(SystemExit):  # two AHE runs are no comparison
+        ahe_success.main(["--sync", str(tmp_path / "ahe"), "--ahe", str(tmp_path / "ahe"), "--bench",
+                          str(tmp_path / "bench.json"), "--out", str(tmp_path / "bad.json")])

@@ -56,7 +56,7 @@ def main() -> int:
     else:
         print("  (already collected: reused)")
 
-    encoder = "simclip" if not smoke and simclip.DEFAULT_CHECKPOINT.exists() else "simclip:random"
+    encoder = "simclip" if not smoke and simclip.default_checkpoint().exists() else "simclip:random"
     if not smoke and encoder == "simclip:random":
         print(f"  {simclip.DEFAULT_CHECKPOINT} does not exist: training on a RANDOMLY INITIALISED SimCLIP "
               "(`python -m pivot_r.encoders.pretrain` makes the real one)")

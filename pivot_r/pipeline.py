@@ -154,16 +154,18 @@ def simclip_checkpoint() -> Path:
 
 
 def maps_fitted(simclip: Path) -> bool:
-    """Whether the localiser maps beside a SimCLIP checkpoint exist and were fitted for it as it is now."""
-    from pivot_r.encoders.base import sha256_file
+    """Whether the localiser maps beside a SimCLIP checkpoint exist and were fitted for the project's SimCLIP as it
+    is now (the same encoder as the checkpoint, when it is the pipeline's: docs/design.md §4)."""
+    from pivot_r.encoders import make_image_encoder
 
     maps = simclip.with_suffix(".maps.json")
     if not (simclip.is_file() and maps.is_file()):
         return False
     try:
-        return json.loads(maps.read_text())["encoder"]["checkpoint"] == sha256_file(simclip)
+        fitted_for = json.loads(maps.read_text())["encoder"]["checkpoint"]
     except (ValueError, KeyError, TypeError):
         return False
+    return fitted_for == make_image_encoder("simclip").checkpoint
 
 
 def unfinished_encoder(cfg: RunConfig) -> str | None:
@@ -238,17 +240,22 @@ def commands(cfg: RunConfig) -> dict[str, list[list[str]]]:
                                *(["--noise", f"{cfg.noise:g}", "--noise-kind", cfg.noise_kind] if cfg.noise else []),
                                "--seed", "0",
                                "--workers", str(cfg.workers), "--image-size", "224", "--out", str(cfg.dataset)])
-    if cfg.encoder == "simclip":
+    from pivot_r.encoders.simclip import RELEASE
+
+    if cfg.encoder == "simclip" and (simclip.exists() or not RELEASE.exists()):
+        # (a clone with the committed release and no pretraining of its own has the encoder already: no stage)
         # every core: the stages run one at a time. The frame bank is the same with any number of rendering
         # processes (on a 2-core AMD EPYC about 11 frames/s in one, 20 in two), and two threads trained 2.3x
         # faster than one there (1.6 against 3.7 s per step, each measured with nothing else running)
         out["pretrain"].append([*py, "pivot_r.encoders.pretrain", "--steps", str(cfg.pretrain_steps),
                                 "--frames", "20000", "--bank-workers", str(cfg.workers), "--threads",
                                 str(cfg.workers), "--out", str(simclip), "--resume"])
-    if cfg.encoder == "simclip" and not maps_fitted(simclip):
+        # its image side, to commit: the same encoder (docs/design.md §4), so a lost machine loses no pretraining
+        out["pretrain"].append([*py, "pivot_r.encoders.release", "--src", str(simclip), "--out", str(RELEASE)])
+    if cfg.encoder == "simclip" and not maps_fitted(RELEASE):
         # the perceived parser's localiser maps, fitted for this SimCLIP (again whenever SimCLIP changes)
         out["maps"].append([*py, "pivot_r.inputs.maps", "--dataset", str(cfg.dataset), "--encoder", "simclip",
-                            "--out", str(simclip.with_suffix(".maps.json"))])
+                            "--out", str(RELEASE.with_suffix(".maps.json"))])
     probe = RESULTS_DIR / "encoder_probe.json"
     # the probes are the main run's results: a variant (its own --encoder included) never rewrites them
     if not cfg.name and (not probe.exists() or cfg.encoder not in json.loads(probe.read_text()).get("encoders", {})):

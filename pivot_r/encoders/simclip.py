@@ -32,16 +32,22 @@ import torch
 import torch.nn as nn
 
 from pivot_r.core.io import save_torch
-from pivot_r.core.config import DATA_DIR
+from pivot_r.core.config import DATA_DIR, ROOT
 from pivot_r.encoders import frames as fb
-from pivot_r.encoders.base import GRID, NUM_TOKENS, ImageEncoder, quiet_logging, sha256_file, to_input
+from pivot_r.encoders.base import GRID, NUM_TOKENS, ImageEncoder, quiet_logging, to_input
 
 CONFIG_DIR = Path(__file__).resolve().parent / "model_configs"
 ARCHES = tuple(sorted(p.stem for p in CONFIG_DIR.glob("*.json")))
 DEFAULT_ARCH = "SimCLIP"
 DEFAULT_CHECKPOINT = DATA_DIR / "checkpoints" / "simclip.pt"
-TRAIN_COMMAND = "python -m pivot_r.encoders.pretrain --minutes 60 --out data/checkpoints/simclip.pt"
+# the image side of the pipeline's SimCLIP, committed (`python -m pivot_r.encoders.release`): what "simclip" loads on
+# a clone that has not pretrained its own. It is the same encoder: its identity is the image side's digest
+RELEASE = ROOT / "weights" / "simclip-image.pt"
+TRAIN_COMMAND = "python -m pivot_r.pipeline --stages collect pretrain (or python -m pivot_r.encoders.pretrain)"
 FORMAT = "pivot_r.simclip"
+IMAGE_FORMAT = "pivot_r.simclip_image"
+# the state the frozen image encoder computes with: its ViT, its dense heads and its input statistics
+IMAGE_PREFIXES = ("clip.visual.", "heads.", "mean_image", "pixel_std")
 KP_SCALE = float(GRID)  # keypoint channels x 7: a softmax spread evenly over 49 patches reads as 1/7, not 1/49
 
 
@@ -142,6 +148,34 @@ class SimCLIP(nn.Module):
 
 
 # --------------------------------------------------------------------------------------------- checkpoints
+def image_state(model: "SimCLIP") -> dict[str, torch.Tensor]:
+    """The image side of the model's state (IMAGE_PREFIXES), float32, in name order."""
+    state = model.state_dict()
+    return {k: state[k].float() for k in sorted(state) if k.startswith(IMAGE_PREFIXES)}
+
+
+def image_digest(model: "SimCLIP") -> str:
+    """The encoder's identity: sha256 over the image side's names, shapes and float32 bytes. The full pretraining
+    checkpoint and its released image side have the same one, so features cached, policies trained and maps fitted
+    on either are valid for the other; any changed weight gives another."""
+    import hashlib
+
+    h = hashlib.sha256(model.arch.encode())
+    for k, v in image_state(model).items():
+        h.update(f"{k}:{tuple(v.shape)}".encode())
+        h.update(v.contiguous().numpy().tobytes())
+    return h.hexdigest()
+
+
+def save_image_checkpoint(model: "SimCLIP", path: str | Path, train: dict | None = None) -> Path:
+    """The released encoder: the image side only (the text tower, a third of the file, is not needed to encode
+    frames), float32 so that it is the same encoder, with its digest to check on loading."""
+    blob = {"format": IMAGE_FORMAT, "version": 1, "arch": model.arch, "model_cfg": model_config(model.arch),
+            "state_dict": image_state(model), "image_digest": image_digest(model), "train": train or {}}
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    return save_torch(blob, path)
+
+
 def save_checkpoint(model: SimCLIP, path: str | Path, train: dict | None = None) -> Path:
     """The encoder file: plain types and tensors only (loads with weights_only=True). Written atomically."""
     path = Path(path)
@@ -156,12 +190,24 @@ def load_checkpoint(path: str | Path) -> tuple[SimCLIP, dict]:
     if not path.exists():
         raise FileNotFoundError(f"no SimCLIP checkpoint at {path}; train one with `{TRAIN_COMMAND}`")
     blob = torch.load(path, map_location="cpu", weights_only=True)
-    if not isinstance(blob, dict) or blob.get("format") != FORMAT:
-        raise ValueError(f"{path} is not a SimCLIP checkpoint (format {FORMAT!r})")
+    if not isinstance(blob, dict) or blob.get("format") not in (FORMAT, IMAGE_FORMAT):
+        raise ValueError(f"{path} is not a SimCLIP checkpoint (format {FORMAT!r} or {IMAGE_FORMAT!r})")
     if blob["model_cfg"] != model_config(blob["arch"]):
         raise ValueError(f"{path}: its {blob['arch']} config differs from model_configs/{blob['arch']}.json")
     model = SimCLIP(blob["arch"])
-    model.load_state_dict(blob["state_dict"])
+    if blob["format"] == FORMAT:
+        model.load_state_dict(blob["state_dict"])
+        return model, blob.get("train", {})
+    # the released image side: every image tensor must be there, and they must be the ones its digest names
+    want = set(image_state(model))
+    if set(blob["state_dict"]) != want:
+        raise ValueError(f"{path}: its image state has other tensors than a {blob['arch']} image side "
+                         f"(missing {sorted(want - set(blob['state_dict']))[:3]}, extra "
+                         f"{sorted(set(blob['state_dict']) - want)[:3]})")
+    model.load_state_dict(blob["state_dict"], strict=False)
+    if image_digest(model) != blob.get("image_digest"):
+        raise ValueError(f"{path}: its weights do not match the digest it records (a damaged or edited file); "
+                         "release it again with `python -m pivot_r.encoders.release`")
     return model, blob.get("train", {})
 
 
@@ -178,10 +224,18 @@ class SimCLIPEncoder(ImageEncoder):
 
 
 def make_simclip_encoder(spec: str, where: str | None, device="cpu") -> SimCLIPEncoder:
-    """`where`: None (the default checkpoint), "random" (random init, seed 0), "random:<seed>", or a path."""
+    """`where`: None (the project's SimCLIP: the pipeline's pretraining checkpoint, or its committed release when
+    this clone has not pretrained one), "random" (random init, seed 0), "random:<seed>", or a path. The encoder's
+    `checkpoint` is its image side's digest (`image_digest`)."""
     if where is not None and (where == "random" or where.startswith("random:")):
         seed = int(where.split(":", 1)[1]) if ":" in where else 0
         return SimCLIPEncoder(SimCLIP(DEFAULT_ARCH, seed), spec, f"random:{seed}").to(device)
-    path = Path(where) if where is not None else DEFAULT_CHECKPOINT
+    path = Path(where) if where is not None else default_checkpoint()
     model, _ = load_checkpoint(path)
-    return SimCLIPEncoder(model, spec, sha256_file(path)).to(device)
+    return SimCLIPEncoder(model, spec, image_digest(model)).to(device)
+
+
+def default_checkpoint() -> Path:
+    """What "simclip" loads: the pretraining checkpoint made here, else the committed release (the same encoder
+    when both are the pipeline's, by `image_digest`)."""
+    return DEFAULT_CHECKPOINT if DEFAULT_CHECKPOINT.exists() or not RELEASE.exists() else RELEASE

@@ -5,7 +5,7 @@ in its checkpoint. The parser has no policy, so the same fit (`perceived.fit_on_
 training demos, the validation demos for the error) is made here and written beside the encoder:
 
     python -m pivot_r.inputs.maps --dataset data/miniwave.hdf5 --encoder simclip
-        -> data/checkpoints/simclip.maps.json
+        -> weights/simclip-image.maps.json (committed beside the released SimCLIP)
 
 The fit needs the true positions of the demos' targets, which the dataset stores (its states replayed by forward
 kinematics): training data, as for any learned detector. At test time the maps take image locations to positions
@@ -31,14 +31,15 @@ class MapsError(ValueError):
 
 
 def default_path(encoder) -> Path:
-    """Where an encoder's maps live: beside its checkpoint file (data/checkpoints/simclip.maps.json for the
-    default SimCLIP); a random-init encoder's under data/checkpoints/ by its spec."""
+    """Where an encoder's maps live: beside its checkpoint file, and for the project's SimCLIP beside its committed
+    release (weights/simclip-image.maps.json, which serves the pretraining checkpoint too: the same encoder); a
+    random-init encoder's under data/checkpoints/ by its spec."""
     from pivot_r.core.config import DATA_DIR
-    from pivot_r.encoders.simclip import DEFAULT_CHECKPOINT
+    from pivot_r.encoders.simclip import RELEASE
 
     kind, _, where = encoder.name.partition(":")
     if kind == "simclip" and not where:
-        return DEFAULT_CHECKPOINT.with_suffix(".maps.json")
+        return RELEASE.with_suffix(".maps.json")
     if where and not where.startswith("random") and Path(where).suffix:
         return Path(where).with_suffix(".maps.json")
     return DATA_DIR / "checkpoints" / (encoder.name.replace(":", "_").replace("/", "_") + ".maps.json")

@@ -204,6 +204,9 @@ def load_checkpoint(path: str | Path, device="cpu") -> dict:
 
 
 def _check_resume(ck: dict, run: dict, cfg: ModelConfig, path: Path) -> None:
+    if "optimizer" not in ck:
+        raise ValueError(f"{path} is a released policy (weights only, `python -m pivot_r.training.release`): it "
+                         "can be evaluated, not resumed; train into another --out")
     problems = [f"{k}: checkpoint {ck.get(k)!r}, this run {v!r}" for k, v in run.items() if ck.get(k) != v]
     saved = ModelConfig.from_dict(ck["preset"]).to_dict()  # a field added since takes its default (the old behaviour)
     for k, v in cfg.to_dict().items():

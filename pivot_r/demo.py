@@ -1,5 +1,7 @@
-"""`make demo` (python -m pivot_r.demo): the project's main job end to end, at a small size.
+"""`make demo` (python -m pivot_r.demo): a trained PIVOT-R acting, then the project's main job end to end, small.
 
+    0. shipped    the PIVOT-R released in weights/ (trained by the pipeline, on the released SimCLIP) in closed
+                  loop: a few held-out episodes per level, its success table, a MeshCat replay of a success
     1. collect    expert demonstrations over every skill and level (training phrasings)
     2. train      PIVOT-R and the RT-1 baseline on the frozen SimCLIP tokens of that dataset
     3. evaluate   both in closed loop on held-out seeds and phrasings (oracle parser), and print the
@@ -33,6 +35,33 @@ from pivot_r.sim.skills import LEVELS, SKILLS
 from pivot_r.viz.training import main_frame
 
 MODELS = ("pivot_r", "rt1")
+SHIPPED = config.ROOT / "weights" / "pivot_r-cpu.pt"
+SHIPPED_PARSER = "perceived"  # nothing privileged: pixels, proprioception and text (docs/design.md §15)
+
+
+def shipped(work, episodes: int, workers: int) -> dict | None:
+    """The released PIVOT-R on `episodes` dev episodes per level, or None when this clone has none. Its training
+    dataset is not on a fresh clone, so the seeds are not checked against it: the dev seeds are drawn from their own
+    base (pivot_r.sim.seeds), never the collection's."""
+    import functools
+
+    from pivot_r.evaluation.checkpoints import load_policy_runner
+    from pivot_r.evaluation.evaluate import evaluate
+    from pivot_r.evaluation.tables import format_summary
+
+    t0 = time.time()
+    if not SHIPPED.exists():
+        print(f"[0/4] no released PIVOT-R at {SHIPPED}: skipped (python -m pivot_r.training.release makes one)")
+        return None
+    print(f"[0/4] the released PIVOT-R ({SHIPPED.name}) in closed loop: {episodes} episodes per level, the "
+          f"{SHIPPED_PARSER} parser", flush=True)
+    summary = evaluate(functools.partial(load_policy_runner, str(SHIPPED)), work / "shipped", levels=LEVELS,
+                       episodes=episodes, parser=SHIPPED_PARSER, workers=workers, replays=True, image_size=224,
+                       control_hz=10.0, policy_name="pivot_r (released)", progress=False,
+                       command="python -m pivot_r.demo")
+    print(format_summary(summary))
+    print(f"  ({time.time() - t0:.0f} s) open the replay of a success in a browser to watch it act")
+    return summary
 
 
 def main() -> int:
@@ -43,6 +72,7 @@ def main() -> int:
     workers = min(2, os.cpu_count() or 1)
     # small models acting on one frame at a time: one torch thread is faster than two (README, Speed)
     torch.set_num_threads(1)
+    shipped(work, config.smoke_or(5, 3), workers)
 
     dataset = work / "demos.hdf5"
     print(f"[1/4] collecting expert demonstrations -> {dataset}  (PIVOT_R_SMOKE={int(smoke)})", flush=True)

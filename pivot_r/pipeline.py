@@ -318,7 +318,7 @@ def write_tables(cfg: RunConfig, command: str) -> list[Path]:
         table = main_table({m: cfg.eval_dir(m, "seen") for m in cfg.models}, cfg.preset, command,
                            record=cfg.seed_set == "test")
         written.append(write_json(RESULTS_DIR / cfg.table_name("main_table"), table))
-    if finished(cfg.variations):
+    if len(cfg.variations) > 1 and finished(cfg.variations):  # seen alone is no generalisation table
         gen_runs = {m: {v: restrict_levels(load_summary(cfg.eval_dir(m, v)), (2, 3, 4)) for v in cfg.variations}
                     for m in cfg.models}
         written.append(write_json(RESULTS_DIR / cfg.table_name("generalization"),

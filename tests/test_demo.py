@@ -19,3 +19,7 @@ def test_demo_runs_the_whole_job_at_smoke_size(tmp_path, monkeypatch, capsys):
     assert "Level 1" in out and "PIVOT-R" in out
     replays = list((tmp_path / "demo_smoke" / "eval").glob("*/replay_*.html"))
     assert len(replays) >= len(demo.MODELS)   # one success or failure each, at least
+    # first, the PIVOT-R released in weights/ acts: its own closed-loop summary, with the perceived parser
+    shipped = json.loads((tmp_path / "demo_smoke" / "shipped" / "results.json").read_text())
+    assert shipped["episodes_per_level"] == 3 and shipped["parser"]["name"] == "perceived"
+    assert shipped["privileged"] is False and "released PIVOT-R" in out

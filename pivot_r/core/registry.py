@@ -1,7 +1,8 @@
 """The registry of results: every file under `data/results/`, what kind of result it is, and what it is compared with.
 
 Kinds (docs/design.md §15):
-- `record`: evaluated on the sealed `test` seeds in the paper's condition, over several training seeds. None yet.
+- `record`: evaluated on the sealed `test` seeds in the paper's condition, over several training seeds
+  (`python -m pivot_r.record`). None yet.
 - `ablation`: a variant of the paper's ablation table, on the `dev` seeds.
 - `screen`: a run made to choose something (a preset, an input, a budget) on the `dev` seeds. The current main
   table is one: every choice behind it was made on its own episodes, and its models read a privileged input.
@@ -34,6 +35,7 @@ class Result:
 
 
 MAIN = "main_table.json"
+DEV = "main_table_dev.json"
 PAPER_INPUTS = "ablation_paper-inputs.json"
 S700 = "ablation_s700-control.json"
 
@@ -67,12 +69,19 @@ _MEASUREMENTS = {
     "bench_sim.json": "simulator and collection throughput",
     "bench_model.json": "encoder and model throughput and latency per preset",
     "bench_ahe.json": "control step, module latency and staleness in sync and under AHE",
+    "feature_distance.json": "D1 = |F_O - F_M| and D2 = |F_M' - F_M| along held-out demos, the cpu PIVOT-R",
 }
 
 RESULTS: tuple[Result, ...] = (
-    Result(MAIN, "screen", "the four models on the cpu preset, levels 1-4 (privileged target identity, dev seeds)"),
-    Result("generalization.json", "screen", "the main run on levels 2-4 under each variation", MAIN),
-    Result("eval/cpu/", "screen", "the main run's evaluations", MAIN),
+    Result(MAIN, "superseded", "the cpu preset until 2026-12-24: the four models, every one reading the parser's "
+           "choice of target (privileged), dev seeds"),
+    Result("generalization.json", "superseded", "that run on levels 2-4 under each variation", MAIN),
+    Result("eval/cpu-shared-target/", "superseded", "that run's evaluations", MAIN),
+    Result(DEV, "screen", "the cpu preset in the paper's condition (only PIVOT-R reads the parser's primitive and "
+           "target), 5,000 steps: PIVOT-R against GR-1, oracle parser, dev seeds"),
+    Result("eval/cpu/", "screen", "its evaluations, and PIVOT-R with the perceived parser (nothing privileged)", DEV),
+    Result("ahe.json", "ablation", "PIVOT-R with the perceived parser under AHE against sync, dev seeds", DEV),
+    Result("eval/cpu-ahe/", "ablation", "its AHE evaluation", "ahe.json"),
     Result(PAPER_INPUTS, "superseded", "the main run until 2026-12-21: the four models on the paper's inputs", MAIN),
     Result("generalization_paper-inputs.json", "superseded", "its generalisation table", PAPER_INPUTS),
     Result("eval/cpu-paper-inputs/", "superseded", "its evaluations", PAPER_INPUTS),

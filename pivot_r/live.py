@@ -1,6 +1,6 @@
 """Watch PIVOT-R act under the asynchronous executor, live in MeshCat, on the real clock:
 
-    python -m pivot_r.live [--ckpt data/checkpoints/cpu/pivot_r/last.pt] [--seed 0] [--level 2] [--instruction TEXT]
+    python -m pivot_r.live [--ckpt weights/pivot_r-cpu.pt] [--parser perceived] [--seed 0] [--level 2] [--instruction TEXT]
 
 A scene is drawn from the seed; you type an instruction about it (Enter keeps the scene's own). The parser reads
 it into a task, the env is set up for that task on the same objects, and PIVOT-R acts at 10 Hz while the parser
@@ -9,9 +9,10 @@ it into a task, the env is set up for that task on the same objects, and PIVOT-R
 primitive and the waypoint feature are. It ends on success, at the time limit, or on Ctrl-C, and always stops its
 threads and the MeshCat server.
 
-The parser is `grounded`, the least privileged that exists: it reads the instruction, the state and the object list
-`info["objects"]`, which is the simulator's (perfect perception; no parser perceives objects from pixels yet).
-Without --ckpt the policy has random weights: it moves, but it does not do the task.
+The parser is `perceived` by default, the least privileged that exists: it reads the instruction, the image and the
+state, and finds the objects with SimCLIP (`pivot_r.vlm.perceived`). `--parser grounded` reads the simulator's object
+list instead. The policy is the PIVOT-R released in weights/ (trained, reading nothing privileged with `perceived`);
+`--ckpt` names another, `--ckpt random` gives random weights, which move but do not do the task.
 """
 from __future__ import annotations
 
@@ -22,10 +23,12 @@ import time
 
 import numpy as np
 
+from pivot_r.core.config import ROOT
 from pivot_r.evaluation.ahe import Pacer, Rates, ThreadedExecutor
 from pivot_r.evaluation.ahe_policy import PolicyModules, load_runner
 
 BOARD_PATH = "status"
+SHIPPED = ROOT / "weights" / "pivot_r-cpu.pt"
 
 
 def board_png(lines: list[str]) -> bytes:
@@ -76,7 +79,9 @@ def set_up(env, parser, seed: int, level: int, instruction: str | None, ask) -> 
         except EOFError:  # no terminal (a pipe, CI): keep the scene's own
             instruction = ""
     text = instruction or info["instruction"]
-    task = parser.plan_for(text, info["objects"])
+    # the objects the parser grounds the instruction on: what it sees, for a parser that perceives
+    objects = parser.see(obs["rgb"]) if hasattr(parser, "see") else info["objects"]
+    task = parser.plan_for(text, objects)
     options = {"level": level, "skill": task.skill, "objects": names}
     if task.target and task.target in names:
         options["target"] = task.target
@@ -94,7 +99,7 @@ def run(args, ask=input) -> int:
     env = MiniWaveEnv(image_size=224, control_hz=rates.action)
     viewer = executor = None
     try:
-        modules = PolicyModules(load_runner(args.ckpt, preset="cpu"), make_parser("grounded"))
+        modules = PolicyModules(load_runner(args.ckpt, preset="cpu"), make_parser(args.parser))
         try:
             obs, info, text = set_up(env, modules.parser, args.seed, args.level, args.instruction, ask)
         except NoMatchingObject as e:
@@ -105,7 +110,8 @@ def run(args, ask=input) -> int:
         if not args.no_server:
             viewer.jupyter_cell()  # starts MeshCat's server on localhost
             print(f"open {viewer._live.url()} in a browser")
-        print(f"parser: grounded (reads info['objects']: privileged perception); weights: "
+        reads = ", ".join(f"{name}{' (privileged)' if privileged else ''}" for name, _, privileged in modules.parser.reads)
+        print(f"parser: {args.parser}, reading {reads}; weights: "
               f"{args.ckpt or 'random (the policy does not do the task)'}")
         executor = ThreadedExecutor(modules, "ahe", rates, expect=modules.expect())
         executor.start()
@@ -146,13 +152,18 @@ def run(args, ask=input) -> int:
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m pivot_r.live", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--ckpt", help="a trained PIVOT-R checkpoint (default: random weights)")
+    p.add_argument("--ckpt", default=str(SHIPPED) if SHIPPED.exists() else None,
+                   help="a trained PIVOT-R checkpoint (default: the release in weights/); 'random' for random weights")
+    p.add_argument("--parser", default="perceived", choices=["perceived", "grounded"],
+                   help="perceived (default): the objects SimCLIP sees; grounded: the simulator's object list")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--level", type=int, default=2, choices=[1, 2, 3, 4])
     p.add_argument("--instruction", help="the instruction (default: ask for one)")
     p.add_argument("--seconds", type=float, default=60.0, help="time limit")
     p.add_argument("--no-server", action="store_true", help="no MeshCat server: record the scene only (tests)")
     args = p.parse_args(argv)
+    if args.ckpt == "random":
+        args.ckpt = None
     if not (args.seconds > 0 and np.isfinite(args.seconds)):
         p.error("--seconds must be a number > 0")
     return run(args)

@@ -285,15 +285,18 @@ def test_tiny_pretrain_lowers_its_loss_and_resumes_exactly(tmp_path):
     resumed, _ = load_checkpoint(tmp_path / "b.pt")
     for (k, v), w in zip(trained.state_dict().items(), resumed.state_dict().values()):
         assert torch.equal(v, w), k
-    # the encoder's identity is its file's hash: a finished run resumed again must not rewrite it
+    # a finished run resumed again must not rewrite its file
     before = (tmp_path / "b.pt").read_bytes()
     pt.pretrain(cfg, tmp_path / "b.pt", resume=True, bank_path=tmp_path / "bank.h5", progress=False)
     assert (tmp_path / "b.pt").read_bytes() == before
     with pytest.raises(ValueError, match="other settings"):
         pt.pretrain(pt.PretrainConfig(**{**cfg.__dict__, "lr": 1e-3}), tmp_path / "b.pt", resume=True,
                     bank_path=tmp_path / "bank.h5", progress=False)
+    # the encoder's identity is its image side's digest: the same for the resumed run, whose weights are the same
+    from pivot_r.encoders.simclip import image_digest
+
     enc = make_image_encoder(f"simclip:{tmp_path / 'a.pt'}")
-    assert enc.checkpoint == hashlib.sha256((tmp_path / "a.pt").read_bytes()).hexdigest()
+    assert enc.checkpoint == image_digest(trained) == make_image_encoder(f"simclip:{tmp_path / 'b.pt'}").checkpoint
     assert enc(_frames(1)).shape == (1, 49, enc.dim)
 
 

@@ -382,12 +382,13 @@ MAIN_RUN = "main run"
 def committed_evaluation(run: str | None, model: str, parser: str = "oracle", variation: str = "seen",
                          preset: str = "cpu", eval_dir=None) -> dict | None:
     """The results.json of one committed evaluation: `data/results/eval/<preset>[-<run>]/<model>-<parser>/
-    <variation>/` (run None or "main run": the main run's folder), or None when it is not there."""
+    <variation>/` (run None or "main run": the folder of the main run the ablations were measured against, which
+    moved to `<preset>-shared-target` when the preset took the paper's condition), or None when it is not there."""
     if eval_dir is None:
         from pivot_r.core.config import RESULTS_DIR
 
         eval_dir = RESULTS_DIR / "eval"
-    folder = preset if run in (None, MAIN_RUN) else f"{preset}-{run}"
+    folder = f"{preset}-shared-target" if run in (None, MAIN_RUN) else f"{preset}-{run}"
     path = Path(eval_dir) / folder / f"{model}-{parser}" / variation / "results.json"
     return json.loads(path.read_text()) if path.is_file() else None
 

@@ -78,7 +78,7 @@ RESULTS: tuple[Result, ...] = (
     Result("generalization.json", "superseded", "that run on levels 2-4 under each variation", MAIN),
     Result("eval/cpu-shared-target/", "superseded", "that run's evaluations", MAIN),
     Result(DEV, "screen", "the cpu preset in the paper's condition (only PIVOT-R reads the parser's primitive and "
-           "target), 5,000 steps: PIVOT-R against GR-1, oracle parser, dev seeds"),
+           "target), 5,000 steps: the four models, oracle parser, dev seeds"),
     Result("eval/cpu/", "screen", "its evaluations, and PIVOT-R with the perceived parser (nothing privileged)", DEV),
     Result("ahe.json", "ablation", "PIVOT-R with the perceived parser under AHE against sync, dev seeds", DEV),
     Result("eval/cpu-ahe/", "ablation", "its AHE evaluation", "ahe.json"),

@@ -72,6 +72,13 @@ def checkpoint_policy(ckpt, dataset=None) -> tuple[Callable, dict, TrainingData]
     return functools.partial(load_policy_runner, str(facts.path)), kwargs, data
 
 
+def factory_checkpoint(factory: Callable) -> CheckpointFacts | None:
+    """The facts of the checkpoint a `checkpoint_policy` factory loads, or None for any other factory."""
+    if isinstance(factory, functools.partial) and factory.func is load_policy_runner:
+        return read_checkpoint(factory.args[0])
+    return None
+
+
 def describe_factory(factory: Callable) -> str:
     """A stable name for a policy factory, for the log header when no checkpoint digest names it."""
     if isinstance(factory, functools.partial):

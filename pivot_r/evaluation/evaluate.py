@@ -6,7 +6,6 @@ summary in `<out>/results.json`, and MeshCat replays of a success and a failure.
 """
 from __future__ import annotations
 
-import functools
 import json
 import math
 import pickle
@@ -23,7 +22,7 @@ from pivot_r.sim.seeds import seed_set
 from pivot_r.core.io import write_json
 from pivot_r.dataset.collect import CollectError, OutputLock, worker_count
 from pivot_r.evaluation.inputs import policy_inputs, privileged
-from pivot_r.evaluation.checkpoints import checkpoint_policy, describe_factory, load_policy_runner, read_checkpoint
+from pivot_r.evaluation.checkpoints import checkpoint_policy, describe_factory, factory_checkpoint
 from pivot_r.evaluation.episodes import EpisodeJob, EvalConfig, check_seeds, make_episode_jobs, training_data
 from pivot_r.evaluation.log import LOG_NAME, EvaluationError, open_log, read_log
 from pivot_r.evaluation.runner import EpisodeRunner
@@ -89,7 +88,7 @@ def _parser_privileged(name: str, records=()) -> bool:
         bool(r.get("parser_privileged")) for r in records)
 
 
-def _parser_kwargs(parser: str, factory: Callable) -> dict:
+def _parser_kwargs(parser: str, facts) -> dict:
     """What the parser is built with in every runner. `perceived` sees with the policy's own image encoder (a
     checkpoint's; SimCLIP's for any other policy), and its localiser maps are checked here, before any episode."""
     if parser != "perceived":
@@ -97,9 +96,7 @@ def _parser_kwargs(parser: str, factory: Callable) -> dict:
     from pivot_r.encoders import make_image_encoder
     from pivot_r.inputs import maps
 
-    encoder = "simclip"
-    if isinstance(factory, functools.partial) and factory.func is load_policy_runner:
-        encoder = read_checkpoint(factory.args[0]).image_encoder
+    encoder = facts.image_encoder if facts is not None else "simclip"
     built = make_image_encoder(encoder)
     maps.load(maps.default_path(built), built)  # MapsError (a ValueError) if they are missing or another encoder's
     return {"encoder": encoder}
@@ -136,8 +133,9 @@ def evaluate(policy_factory: Callable, out, config: EvalConfig | None = None, *,
             raise ValueError(f"policy_factory {policy_id} cannot be sent to worker processes ({e}); use a class, a "
                              "top-level function or functools.partial of one, or workers=1") from None
     parser_privileged = _parser_privileged(cfg.parser)
-    inputs = policy_inputs(policy_factory, cfg.parser)
-    parser_kwargs = _parser_kwargs(cfg.parser, policy_factory)
+    facts = factory_checkpoint(policy_factory)  # read once: the checkpoint's inputs and its encoder
+    inputs = policy_inputs(policy_factory, cfg.parser, facts)
+    parser_kwargs = _parser_kwargs(cfg.parser, facts)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     log = out / LOG_NAME

@@ -9,7 +9,6 @@ that reads no primitive is not touched by the parser at all: its parser entries 
 """
 from __future__ import annotations
 
-import functools
 from typing import Callable
 
 IMAGE = "the policy camera's RGB frames, through the frozen image encoder {encoder}"
@@ -49,14 +48,14 @@ def model_inputs(cfg: dict, image_encoder: str, parser: str) -> list[dict]:
     return out
 
 
-def policy_inputs(factory: Callable, parser: str) -> list[dict]:
+def policy_inputs(factory: Callable, parser: str, facts=None) -> list[dict]:
     """What the policy a factory builds reads: a checkpoint's from its config, a reference policy's from its class
     (`reads`); a factory of any other kind is assumed to read the simulator, so that nothing is labelled clean
-    that was not shown to be."""
-    from pivot_r.evaluation.checkpoints import load_policy_runner, read_checkpoint
+    that was not shown to be. `facts`: the factory's checkpoint facts when the caller has read them already."""
+    from pivot_r.evaluation.checkpoints import factory_checkpoint
 
-    if isinstance(factory, functools.partial) and factory.func is load_policy_runner:
-        facts = read_checkpoint(factory.args[0])
+    facts = facts or factory_checkpoint(factory)
+    if facts is not None:
         return model_inputs(facts.config, facts.image_encoder, parser)
     reads = getattr(factory, "reads", None)
     if reads is None:

@@ -189,10 +189,11 @@ def progress_figure(plan: Sequence[Primitive], simulator: Sequence[int],
 def reads_simulator(name: str, entry: Mapping) -> bool:
     """Whether a parser reads anything derived from simulator state: its class's declared `reads` (the `grounded`
     and `smollm` object list counts, docs/design.md §15), or its entry's `privileged` for a parser not known here."""
-    from pivot_r.vlm import PARSERS, parser_class
+    from pivot_r.evaluation.inputs import entry, parser_reads, privileged
+    from pivot_r.vlm import PARSERS
 
     if name in PARSERS:
-        return any(privileged for *_, privileged in parser_class(name).reads)
+        return privileged([entry(*r) for r in parser_reads(name)])
     return bool(entry.get("privileged"))
 
 

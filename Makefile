@@ -53,7 +53,10 @@ browser:
 demo: setup
 	PIVOT_R_SMOKE=$${PIVOT_R_SMOKE:-1} $(PYTHON) -m pivot_r.demo
 
-test: setup browser check-notebooks test-unit test-notebooks
+# one pytest run over the notebooks and the unit tests: the processes share the whole queue (the notebooks first,
+# the longest items), so neither half waits for the other's slowest item
+test: setup browser check-notebooks
+	PIVOT_R_SMOKE=1 $(PYTHON) -m pytest --nbmake --nbmake-timeout=1200 notebooks tests -q -n $(JOBS)
 
 test-unit: setup
 	PIVOT_R_SMOKE=1 $(PYTHON) -m pytest tests -q -n $(JOBS)

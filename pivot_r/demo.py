@@ -64,7 +64,9 @@ def shipped(work, episodes: int, workers: int) -> dict | None:
     return summary
 
 
-def main() -> int:
+def main(shipped_episodes: int | None = None, episodes: int | None = None) -> int:
+    """The demo; `shipped_episodes` and `episodes` per level (the released PIVOT-R's, the small run's) default to
+    the sizes above (a test runs it smaller)."""
     t0 = time.time()
     smoke = config.SMOKE
     work = config.DATA_DIR / ("demo_smoke" if smoke else "demo")
@@ -72,7 +74,7 @@ def main() -> int:
     workers = min(2, os.cpu_count() or 1)
     # small models acting on one frame at a time: one torch thread is faster than two (README, Speed)
     torch.set_num_threads(1)
-    shipped(work, config.smoke_or(5, 3), workers)
+    shipped(work, shipped_episodes or config.smoke_or(5, 3), workers)
 
     dataset = work / "demos.hdf5"
     print(f"[1/4] collecting expert demonstrations -> {dataset}  (PIVOT_R_SMOKE={int(smoke)})", flush=True)
@@ -104,7 +106,7 @@ def main() -> int:
         if rc:
             return rc
 
-    episodes = config.smoke_or(8, 4)
+    episodes = episodes or config.smoke_or(8, 4)
     print(f"[3/4] closed-loop evaluation: {episodes} episodes per level and model, oracle parser", flush=True)
     runs = {}
     for name in MODELS:

@@ -6,7 +6,7 @@
 
 It is a list of `python -m pivot_r.pipeline` runs on one dataset and one SimCLIP, all with `--seed-set test`:
 
-    seed 0 (the main run `cpu`)     PIVOT-R, RT-1, BC-Z, GR-1; generalisation under every variation
+    seed 0 (the main run `cpu`)     PIVOT-R, RT-1, BC-Z, GR-1 (main table first, generalisation last)
     seeds 1, 2 (`cpu-s1`, `cpu-s2`) PIVOT-R and GR-1 again, main table only
     perceived (`cpu`, evaluate)     PIVOT-R's seed 0 with the `perceived` parser: nothing privileged
     paper-inputs (`cpu-paper-inputs`) control: PIVOT-R without the perceived target
@@ -47,11 +47,14 @@ def runs() -> list[Run]:
     # the later runs reuse the main run's data, SimCLIP and maps, and write no tables of their own (the record's
     # table is `--tables`; a named run's tables stage would write an ablation file, and ablations are made on dev)
     seen = ("--variations", "seen", "--stages", "train", "evaluate")
-    out = [Run("", ())]
+    # the main run's seen levels first and its generalisation runs last: a record cut short has its main table
+    # (the encoder probes, diagnostics, wait for that last run too)
+    out = [Run("", ("--variations", "seen", "--stages", "collect", "pretrain", "maps", "train", "evaluate", "tables"))]
     out += [Run(f"s{k}", ("--train-seed", str(k), "--models", "pivot_r", "gr1", *seen)) for k in SEEDS[1:]]
     out.append(Run("", ("--parser", "perceived", "--models", "pivot_r", *seen)))
     out.append(Run("paper-inputs", ("--models", "pivot_r", "--set", "perceived_target=false", *seen)))
     out.append(Run("object-tokens", ("--models", "gr1", "--set", "perceived_objects=true", *seen)))
+    out.append(Run("", ()))
     return out
 
 

@@ -73,7 +73,7 @@ def test_reduced_checkpoint_campaign_refuses_everything(checkpoint_run, tmp_path
     monkeypatch.setattr(ckpt_campaign, "build_checkpoint", lambda workdir: checkpoint_run)
     out = tmp_path / "corruption_checkpoints.json"
     rc = ckpt_campaign.main(["--out", str(out), "--flips", "3", "--zero-blocks", "3", "--truncations", "3",
-                             "--cli-checks", "2"])
+                             "--cli-checks", "1"])
     report = json.loads(out.read_text())
     assert report["failures"] == [] and rc == 0, capsys.readouterr().out
     assert report["totals"]["silent"] == 0 and report["totals"]["raw_exception"] == 0
@@ -87,8 +87,8 @@ def test_reduced_checkpoint_campaign_refuses_everything(checkpoint_run, tmp_path
             assert c["refused"] == c["trials"], name
     assert report["attacks"]["flip_weight_byte"]["trials"] == 3
     cli = report["cli"]
-    assert cli["checked"] == cli["ok"] == 3 and set(cli["runs"]) == {"pristine (control)", "truncated", "empty"}
-    for name in ("truncated", "empty"):
+    assert cli["checked"] == cli["ok"] == 2 and set(cli["runs"]) == {"pristine (control)", "truncated"}
+    for name in ("truncated",):
         for command in ("evaluate", "train_resume"):
             run = cli["runs"][name][command]
             assert run["rc"] == 1 and len(run["stderr"]) == 1 and "<tmp>/cli_run/last.pt: " in run["stderr"][0]

@@ -148,6 +148,23 @@ def test_waypoint_position_trains_validates_and_acts(data):
     assert a.shape == (7,) and np.all(np.abs(a) <= 1)
 
 
+def test_the_pixel_decoder_learns_the_waypoint_pixels_and_acts(data):
+    """The `pixel_decoder` ablation (scene_target=pixels): F_M' is M_t's pixel patches, its loss falls, and the
+    runner acts on a prediction in pixel space."""
+    from pivot_r.evaluation.policy import PolicyRunner
+
+    out = data["root"] / "pixel_decoder"
+    assert tr.main(args_for(data, out, "--set", "scene_target=pixels", "--lr", "3e-3", steps=30)) == 0
+    history = [r for r in rows(out) if "loss" in r]
+    assert np.mean([r["loss_scene"] for r in history[-5:]]) < 0.8 * np.mean([r["loss_scene"] for r in history[:5]])
+    runner = PolicyRunner.from_checkpoint(out / "last.pt")
+    assert runner.model.cfg.scene_target == "pixels"
+    a = runner.act({"rgb": np.zeros((64, 64, 3), np.uint8), "state": np.zeros(7, np.float32)}, "pick the apple",
+                   "close to the apple")
+    assert a.shape == (7,) and np.all(np.abs(a) <= 1)
+    assert runner.model.predict_waypoint(runner.batch("pick the apple", "close to the apple")).shape[-1] == 192
+
+
 def test_primitive_lag_shows_an_earlier_frames_primitive_and_is_seeded(data):
     """`primitive_lag`: P_t is the primitive of a frame 0..lag steps back, never a later one; the action stays
     frame t's; the draw follows torch's seed (so a resumed run draws the same)."""

@@ -59,6 +59,7 @@ _MEASUREMENTS = {
     "expert_success.json": "the expert's success per skill and level at 10 Hz",
     "expert_success_30hz.json": "the expert's success per skill and level at 30 Hz",
     "progress_agreement.json": "the progress checks against the expert's primitive labels",
+    "rsc_frames.json": "robot-state-change and completion frames per primitive of the main dataset's demos",
     "observability.json": "colours, light and target visibility in the policy camera",
     "corruption.json": "what reading does with damaged dataset files",
     "corruption_checkpoints.json": "what loading does with damaged and foreign checkpoints",

@@ -18,6 +18,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from pivot_r.dataset.pixels import PATCH_VALUES
 from pivot_r.inputs import perceived as localiser
 from pivot_r.inputs import privileged
 from pivot_r.models.blocks import init_weights
@@ -173,7 +174,7 @@ def check_batch(batch: dict, cfg: ModelConfig, training: bool, waypoint: bool = 
     """Raise ValueError naming the first key whose presence or shape does not fit `cfg`."""
     need = ["obs_tokens", "state", "text_tokens", "text_mask"] + (["action"] if training else [])
     if training and waypoint:
-        need.append("waypoint_tokens")
+        need.append("waypoint_pixels" if cfg.scene_target == "pixels" else "waypoint_tokens")
     if training and cfg.waypoint_position:
         need.append("waypoint_position")
     if cfg.privileged_target:
@@ -191,6 +192,7 @@ def check_batch(batch: dict, cfg: ModelConfig, training: bool, waypoint: bool = 
               "text_mask": (B, batch["text_tokens"].shape[1]),
               "action": (B, cfg.action_dim),
               "waypoint_tokens": (B, cfg.num_tokens, cfg.token_dim),
+              "waypoint_pixels": (B, cfg.num_tokens, PATCH_VALUES),
               "waypoint_position": (B, 3)}
     for key in need:
         shape = tuple(batch[key].shape)

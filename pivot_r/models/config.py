@@ -23,6 +23,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, fields, replace
 
 BIN_KINDS = ("uniform", "quantile")
+SCENE_TARGETS = ("features", "pixels")
 
 
 @dataclass(frozen=True)
@@ -65,6 +66,9 @@ class ModelConfig:
     waypoint_position: bool = False  # PIVOT-R only (the baselines ignore it): read from F_M' where the gripper will
     #                                  be at the waypoint; the action module gets that minus S_t's position as one
     #                                  more query token, and L adds its error (L_position): an ablation (README)
+    scene_target: str = "features"  # PIVOT-R's F_M' predicts the waypoint's frozen "features" (the paper's design) or
+    #                                 its "pixels" (the paper's video-decoder ablation, MAE-style: 8 x 8 patches of
+    #                                 the frame at 56 px, pivot_r.dataset.pixels), which the action module then reads
     scene_weight: float = 1.0       # L = scene_weight * L_scene + L_act (the paper: 1)
     primitive_lag: int = 0          # training only: each sample's P_t names the primitive of a frame up to this many
     #                                 steps back (uniform), as a slow parser delivers it to the asynchronous
@@ -103,6 +107,8 @@ class ModelConfig:
                 raise ValueError(f"ModelConfig.{name} must be a positive integer, not {v!r}")
         if self.d_model % self.heads:
             raise ValueError(f"ModelConfig.d_model ({self.d_model}) must be a multiple of heads ({self.heads})")
+        if self.scene_target not in SCENE_TARGETS:
+            raise ValueError(f"ModelConfig.scene_target {self.scene_target!r} is not one of: {', '.join(SCENE_TARGETS)}")
         if self.bin_kind not in BIN_KINDS:
             raise ValueError(f"ModelConfig.bin_kind {self.bin_kind!r} is not one of: {', '.join(BIN_KINDS)}")
         if self.bins < 2:

@@ -24,6 +24,10 @@ as one more query token beside MLP(S): "how far, and which way, to the waypoint"
 of a difference it must find between 49 predicted tokens and the frames. p' is read from F_M' itself, so an
 action module running on an older F_M' (the asynchronous executor) still measures from the current state.
 
+With `scene_target="pixels"` (the paper's video-decoder ablation) F_M' is the waypoint frame itself, 49 patches of
+8 x 8 x 3 pixels at 56 px (`pivot_r.dataset.pixels`), and L_scene compares them per patch normalised, as MAE does;
+the action module reads them through a patch embedding of their own.
+
 Both modules can run on their own (`predict_waypoint`, `act(..., waypoint_feature=)`), as the asynchronous
 executor needs: the action module at a high rate on the latest F_M' the scene module produced.
 """
@@ -33,6 +37,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from pivot_r.dataset.pixels import PATCH_VALUES
 from pivot_r.inputs.privileged import SCALE_M
 from pivot_r.models.base import Policy, check_batch, frozen, normalise_tokens, visible
 from pivot_r.models.blocks import init_weights, stack
@@ -51,7 +56,8 @@ class PIVOTR(Policy):
         # scene prediction module Phi_sp
         self.scene_module = stack(cfg.scene_layers, d, cfg.heads, cfg.ffn_hidden, cfg.dropout, cross=True)
         self.scene_norm = nn.LayerNorm(d)
-        self.scene_head = nn.Linear(d, cfg.token_width)
+        self.pixels = cfg.scene_target == "pixels"
+        self.scene_head = nn.Linear(d, PATCH_VALUES if self.pixels else cfg.token_width)
         # action prediction module Phi_ap
         self.action_queries = nn.Parameter(torch.randn(cfg.action_dim, d) * 0.02)
         self.action_module = stack(cfg.action_layers, d, cfg.heads, cfg.ffn_hidden, cfg.dropout, cross=True)
@@ -60,6 +66,9 @@ class PIVOTR(Policy):
         for m in (self.scene_module, self.scene_norm, self.scene_head, self.action_module, self.action_norm,
                   self.action_head):
             m.apply(init_weights)
+        if self.pixels:  # predicted patches -> width d (the frames' own projection reads tokens, not pixels)
+            self.pixel_embed = nn.Linear(PATCH_VALUES, d)
+            self.pixel_embed.apply(init_weights)
         if cfg.waypoint_position:
             self.position_query = nn.Parameter(torch.randn(1, d) * 0.02)
             self.position_reader = stack(1, d, cfg.heads, cfg.ffn_hidden, cfg.dropout, cross=True)
@@ -81,7 +90,8 @@ class PIVOTR(Policy):
         return torch.cat([text, tokens], 1), torch.cat([text_mask, text_mask.new_ones(tokens.shape[:2])], 1)
 
     def predict_waypoint(self, batch: dict, frames: tuple | None = None) -> torch.Tensor:
-        """F_M' (B, 49, token_width), in the layer-normalised token space of the frames."""
+        """F_M' (B, 49, token_width), in the layer-normalised token space of the frames (with `scene_target`
+        "pixels": (B, 49, 192) patches, normalised per patch)."""
         h, N = self.cfg.history, self.cfg.num_tokens
         tokens, embedded = self._frames(batch) if frames is None else frames
         context, context_mask = self._with_prompt(batch, embedded)
@@ -90,10 +100,13 @@ class PIVOTR(Policy):
         for block in self.scene_module:
             x = block(x, context, context_mask)
         feature = self.scene_head(self.scene_norm(x))
-        return tokens[:, -1] + feature if self.cfg.scene_residual else feature
+        # (pixels have no frame token to start from: "nothing moves" would be O_t's pixels, not its features)
+        return tokens[:, -1] + feature if self.cfg.scene_residual and not self.pixels else feature
 
     def _embedded_waypoint(self, waypoint_feature: torch.Tensor) -> torch.Tensor:
         """F_M' (B, 49, token_width) -> (B, 49, d) at the future frame's position h."""
+        if self.pixels:
+            return self.pixel_embed(waypoint_feature) + self.stem.patch_pos[None] + self.stem.frame_pos[self.cfg.history]
         return self.stem.frames(waypoint_feature[:, None], first_frame=self.cfg.history, normalised=True)
 
     def waypoint_gripper(self, waypoint_feature: torch.Tensor) -> torch.Tensor:
@@ -141,7 +154,8 @@ class PIVOTR(Policy):
         check_batch(batch, self.cfg, training=True, waypoint=True)
         frames = self._frames(batch)
         feature = self.predict_waypoint(batch, frames)
-        loss_scene = scene_loss(feature, visible(batch["waypoint_tokens"], self.cfg))
+        target = batch["waypoint_pixels"] if self.pixels else visible(batch["waypoint_tokens"], self.cfg)
+        loss_scene = scene_loss(feature, target)
         logits, gripper = self._act(batch, feature, frames, None)
         loss_act = self.action_loss(logits, batch["action"])
         out = {"loss": self.cfg.scene_weight * loss_scene + loss_act, "loss_act": loss_act, "loss_scene": loss_scene}
@@ -157,5 +171,6 @@ class PIVOTR(Policy):
 
 
 def scene_loss(predicted: torch.Tensor, target_tokens: torch.Tensor) -> torch.Tensor:
-    """L_scene: mean squared L2 distance per token dimension between F_M' and the normalised frozen M_t."""
+    """L_scene: mean squared L2 distance per token dimension between F_M' and the normalised frozen M_t (or M_t's
+    pixel patches, each normalised by its own mean and spread: MAE's normalised-pixel target)."""
     return F.mse_loss(predicted, normalise_tokens(target_tokens))

@@ -28,16 +28,19 @@ class WaypointDataset(torch.utils.data.Dataset):
     `read(demo_name, indices) -> array` whose first axis follows `indices`.
     `privileged_target` adds "target_offset" (h, 3): the vector from the gripper to the current primitive's
     target at each history step, from the stored qpos (`pivot_r.inputs.privileged`; an ablation input).
+    `waypoint_pixels`, a frame source too (`pivot_r.dataset.pixels.PixelFrames`), adds "waypoint_pixels" (49, 192):
+    M_t's pixel patches, the scene target of the pixel-decoder ablation.
     """
 
     def __init__(self, path: str | Path, waypoints: str = "pac+rsc", history: int = 3,
-                 demo_split: str | None = "train", frames=None, privileged_target: bool = False):
+                 demo_split: str | None = "train", frames=None, privileged_target: bool = False,
+                 waypoint_pixels=None):
         if waypoints not in wp.POLICIES:
             raise ValueError(f"unknown waypoint policy {waypoints!r}; choose one of: {', '.join(wp.POLICIES)}")
         if isinstance(history, bool) or not isinstance(history, int) or history < 1:
             raise ValueError(f"history must be an integer >= 1, not {history!r}")
         self.path, self.policy, self.history, self.demo_split = Path(path), waypoints, history, demo_split
-        self.privileged_target = privileged_target
+        self.privileged_target, self.waypoint_pixels = privileged_target, waypoint_pixels
         self.index: list[tuple[str, int]] = []
         self.meta: dict[str, dict] = {}
         crc32 = {}
@@ -94,4 +97,6 @@ class WaypointDataset(torch.utils.data.Dataset):
             "waypoint_position": torch.from_numpy(meta["state"][m, :3].copy()),         # (3,) gripper at M_t
             "waypoint_index": m, "t": t, "demo": name, "level": meta["level"], "skill": meta["skill"],
             **({"target_offset": torch.from_numpy(meta["target_offset"][history])} if self.privileged_target else {}),
+            **({"waypoint_pixels": torch.from_numpy(np.asarray(self.waypoint_pixels.read(name, [m]))[0])}
+               if self.waypoint_pixels is not None else {}),
         }

@@ -84,6 +84,8 @@ def collate(items: list[dict], prompts: PromptEncoder, device="cpu") -> dict:
     }
     if "target_offset" in items[0]:
         batch["target_offset"] = torch.stack([it["target_offset"] for it in items]).float()
+    if "waypoint_pixels" in items[0]:  # uint8 patches -> [0, 1]
+        batch["waypoint_pixels"] = torch.stack([it["waypoint_pixels"] for it in items]).float() / 255.0
     batch["target_index"] = torch.tensor([localiser.target_index(it["primitive"]) for it in items])
     return {k: v.to(device) for k, v in batch.items()}
 
@@ -253,10 +255,18 @@ def _train(args) -> dict:
     meta = dataset_meta(dataset_path)
     train_set, val_set = (WaypointDataset(dataset_path, waypoints, cfg0.history, split, frames, cfg0.privileged_target)
                           for split in ("train", "valid"))
+    pixels = None
+    if cfg0.scene_target == "pixels":  # the pixel-decoder ablation's targets come from the dataset's own frames
+        from pivot_r.dataset.frame_source import HDF5Frames
+        from pivot_r.dataset.pixels import PixelFrames
+
+        pixels = PixelFrames(HDF5Frames(dataset_path, train_set.content_id))
     if args.preload:
         lengths = {n: len(m["state"]) for d in (train_set, val_set) for n, m in d.meta.items()}
-        memory = MemoryFrames(frames, lengths)
-        train_set.frames = val_set.frames = memory
+        train_set.frames = val_set.frames = MemoryFrames(frames, lengths)
+        if pixels is not None:
+            pixels = MemoryFrames(pixels, lengths)
+    train_set.waypoint_pixels = val_set.waypoint_pixels = pixels
 
     torch.manual_seed(args.seed)  # the initial weights
     model = make_model(args.model, cfg0, image_encoder.dim, text_encoder.dim)

@@ -1,0 +1,171 @@
+"""`python -m pivot_r.ablate`: the paper's ablation table, on the `dev` seeds, at one screen budget.
+
+    python -m pivot_r.ablate --set waypoints   pac+rsc (the reference), pac, rsc, next, interval, final
+    python -m pivot_r.ablate --set modules     no_primitive, pixel_decoder, large_action, ahe
+    python -m pivot_r.ablate --set parsers     grounded, perceived (oracle is the reference)
+    python -m pivot_r.ablate --set conditions  pac+rsc and next on the paper's inputs (no perceived target)
+    python -m pivot_r.ablate --set all         all of the above (smollm is a set of its own: see below)
+    python -m pivot_r.ablate --dry-run         the commands, in order; run nothing
+    python -m pivot_r.ablate --tables          data/results/ablations.json from the finished variants
+
+Every variant is the record configuration (the `cpu` preset in the paper's condition) with one change, trained on
+the same dataset and SimCLIP, from the same seed, for the same BUDGET_STEPS, and evaluated on the same `dev`
+episodes (50 per level). The reference row is the record PIVOT-R trained at that budget, not the 5,000-step run:
+a variant is compared with what it differs from by one thing. A variant that changes only how the policy is run
+(a parser, the executor) evaluates the reference's checkpoint. Each step is a `python -m pivot_r.pipeline` or
+`python -m pivot_r.evaluate` run, which resumes: run the same command again after a stop, and a finished variant
+is neither retrained nor re-evaluated.
+
+`--set smollm` evaluates the reference with the SmolLM2 parser. Its parser call took 7.8 s (p50) on this 2-core CPU
+(data/results/parsing.json), and the sync executor calls it at every step: 200 episodes of about 100 steps are days
+here, so it is left to a GPU machine.
+"""
+from __future__ import annotations
+
+import argparse
+import shlex
+import subprocess
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+from pivot_r.core.command import recorded_command
+from pivot_r.core.config import DATA_DIR, RESULTS_DIR
+from pivot_r.core.io import write_json
+
+BUDGET_STEPS = 2000          # the screen budget of every variant (the record's is 5,000)
+REFERENCE = "pac+rsc"
+OUT = RESULTS_DIR / "ablations.json"
+
+
+@dataclass(frozen=True)
+class Variant:
+    """One row: the training it needs (`train`: pipeline arguments of a run of its own; None: the reference's
+    checkpoint) and how that checkpoint is evaluated (`parser`, `executor`)."""
+    name: str
+    group: str
+    what: str
+    train: tuple[str, ...] | None = ()
+    parser: str = "oracle"
+    executor: str = "sync"
+    reference: str = REFERENCE       # the row it is paired with
+    paper_delta: float | None = None  # the paper's change of mean from its PIVOT-R (its ablation table)
+
+    @property
+    def run(self) -> str:
+        """The pipeline run (`--name`) whose checkpoint it evaluates."""
+        return "ablate-ref" if self.train is None or self.name == REFERENCE else f"ablate-{self.name.replace('+', '-')}"
+
+
+VARIANTS = (
+    Variant("pac+rsc", "waypoints", "PIVOT-R: the primitive-completion and robot-state-change frames"),
+    Variant("pac", "waypoints", "primitive-completion frames only", ("--waypoints", "pac"), paper_delta=-5.09),
+    Variant("rsc", "waypoints", "robot-state-change frames only", ("--waypoints", "rsc"), paper_delta=-30.54),
+    Variant("next", "waypoints", "the next frame", ("--waypoints", "next"), paper_delta=-29.7),
+    Variant("interval", "waypoints", "the frame five steps ahead", ("--waypoints", "interval"), paper_delta=-25.7),
+    Variant("final", "waypoints", "the demo's final frame", ("--waypoints", "final"), paper_delta=-12.8),
+    Variant("no_primitive", "modules", "P_t without the primitive (and so without the perceived target it names)",
+            ("--set", "use_primitive=false")),
+    Variant("pixel_decoder", "modules", "the scene module predicts the waypoint's pixels, MAE-style",
+            ("--set", "scene_target=pixels"), paper_delta=-7.8),
+    Variant("large_action", "modules", "an action module of 6 layers instead of 2",
+            ("--set", "action_layers=6"), paper_delta=-2.9),
+    Variant("ahe", "modules", "the asynchronous executor: parser, scene and action module at 1, 3.33 and 10 Hz",
+            None, executor="ahe", paper_delta=-2.9),
+    Variant("grounded", "parsers", "the grounded parser (reads the simulator's object list)", None,
+            parser="grounded"),
+    Variant("perceived", "parsers", "the perceived parser (reads nothing privileged)", None, parser="perceived"),
+    Variant("paper_inputs", "conditions", "pac+rsc on the paper's inputs: no perceived target",
+            ("--set", "perceived_target=false")),
+    Variant("next_paper_inputs", "conditions", "next on the paper's inputs: no perceived target",
+            ("--waypoints", "next", "--set", "perceived_target=false"), reference="paper_inputs", paper_delta=-29.7),
+    Variant("smollm", "smollm", "the SmolLM2-135M parser", None, parser="smollm", paper_delta=None),
+)
+BY_NAME = {v.name: v for v in VARIANTS}
+SETS = ("waypoints", "modules", "parsers", "conditions", "smollm", "all")
+
+
+def chosen(which: str) -> list[Variant]:
+    """The variants of a set, the reference first (every other row is paired with it)."""
+    rows = [v for v in VARIANTS if (v.group != "smollm" if which == "all" else v.group == which)]
+    needs = {BY_NAME[REFERENCE]} | {BY_NAME[v.reference] for v in rows}
+    return [v for v in VARIANTS if v in needs or v in rows]
+
+
+def eval_dir(v: Variant) -> Path:
+    from pivot_r.pipeline import RunConfig
+
+    folder = RunConfig(preset="cpu", name=v.run, parser=v.parser, seed_set="dev").eval_dir("pivot_r", "seen")
+    return folder.parent.with_name(folder.parent.name + "-ahe") / "seen" if v.executor == "ahe" else folder
+
+
+def commands(v: Variant, python: str = sys.executable) -> list[list[str]]:
+    """The pipeline run that trains (when it has its own training) and evaluates it, or the evaluation alone."""
+    from pivot_r.pipeline import RunConfig
+    from pivot_r.sim.seeds import SEED_SETS
+
+    dataset = str(DATA_DIR / "miniwave.hdf5")  # every variant trains on the record's data
+    pipeline = [python, "-m", "pivot_r.pipeline", "--preset", "cpu", "--seed-set", "dev", "--name", v.run,
+                "--dataset", dataset, "--models", "pivot_r", "--variations", "seen", "--set", f"steps={BUDGET_STEPS}"]
+    if v.train is not None:
+        return [[*pipeline, *v.train, "--stages", "train", "evaluate"]]
+    if v.parser in ("oracle", "grounded", "perceived") and v.executor == "sync":
+        return [[*pipeline, "--parser", v.parser, "--stages", "evaluate"]]
+    ckpt = RunConfig(preset="cpu", name=v.run).ckpt("pivot_r")
+    return [[python, "-m", "pivot_r.evaluate", "--ckpt", str(ckpt), "--levels", "1", "2", "3", "4", "--episodes", "50",
+             "--parser", v.parser, "--executor", v.executor, "--seed", str(SEED_SETS["dev"]), "--workers", "2",
+             "--out", str(eval_dir(v))]]
+
+
+def table(variants: list[Variant], command: str) -> dict:
+    """ablations.json: each finished variant's success per level, and its paired test against its reference."""
+    from pivot_r.core.paired import paired
+    from pivot_r.evaluation.tables import load_summary, row_privilege
+
+    done = {v.name: load_summary(eval_dir(v)) for v in variants if (eval_dir(v) / "results.json").is_file()}
+    rows = {}
+    for v in variants:
+        if v.name not in done:
+            continue
+        s = done[v.name]
+        row = {f"level_{lv}": s["success"][f"level_{lv}"] for lv in s["levels"]}
+        row.update(mean=s["success"]["mean"], episodes_per_level=s["episodes_per_level"], group=v.group,
+                   what=v.what, paper_delta=v.paper_delta, **row_privilege(s))
+        ref = done.get(v.reference)
+        if v.name != REFERENCE and ref is not None:
+            pair = paired(ref, s, "ref", "variant")
+            row.update(reference=v.reference, delta=round(s["success"]["mean"] - ref["success"]["mean"], 2),
+                       paired_with_reference={"only_ref": pair["ref_only"], "only_variant": pair["variant_only"],
+                                              "p_value": pair["p_value"]})
+        rows[v.name] = row
+    return {"preset": "cpu", "budget_steps": BUDGET_STEPS, "seeds": "dev", "reference": REFERENCE,
+            "command": command, "variants": rows,
+            "not_finished": [v.name for v in variants if v.name not in done]}
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m pivot_r.ablate", description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter,
+                                epilog=__doc__.split("\n\n", 1)[1])
+    p.add_argument("--set", dest="which", default="all", choices=SETS, help="which variants (default all)")
+    p.add_argument("--dry-run", action="store_true", help="print the commands, run nothing")
+    p.add_argument("--tables", action="store_true", help=f"write {OUT.name} from the finished variants only")
+    args = p.parse_args(argv)
+    variants = chosen(args.which)
+    if args.tables:
+        out = table(list(VARIANTS), recorded_command("pivot_r.ablate", argv))
+        print(f"[ablate] {len(out['variants'])} variants finished, not yet: {', '.join(out['not_finished']) or 'none'}")
+        print(f"[ablate] -> {write_json(OUT, out)}")
+        return 0
+    for v in variants:
+        for cmd in commands(v):
+            print(f"[ablate] {v.name}: {shlex.join(cmd)}", flush=True)
+            if not args.dry_run and subprocess.call(cmd) != 0:
+                print(f"[ablate] {v.name} stopped; run the same command again to resume (finished steps are kept)",
+                      file=sys.stderr)
+                return 1
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

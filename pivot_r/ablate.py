@@ -117,12 +117,47 @@ def commands(v: Variant, python: str = sys.executable) -> list[list[str]]:
              "--out", str(eval_dir(v))]]
 
 
+def small_run(names, dataset, cache, encoder: str, work, steps: int, episodes: int, preset: str = "smoke") -> dict:
+    """Variants at a size that runs in a notebook: trained with `preset` for `steps` on `dataset` (its feature
+    `cache` of `encoder`), each evaluated on `episodes` dev episodes per level. A finished step is reused.
+    Returns each variant's summary (results.json), the reference's first."""
+    from pivot_r.evaluation.evaluate import evaluate_checkpoint
+    from pivot_r.training import train
+
+    work = Path(work)
+    variants = [BY_NAME[REFERENCE]] + [BY_NAME[n] for n in names if n != REFERENCE]
+    out = {}
+    for v in variants:
+        run = work / v.run
+        if not (run / "last.pt").exists():
+            rc = train.main(["--model", "pivot_r", "--preset", preset, "--steps", str(steps), "--dataset", str(dataset),
+                             "--cache", str(cache), "--image-encoder", encoder, "--out", str(run), "--threads", "1",
+                             "--resume", *(v.train or ())])
+            if rc:
+                raise RuntimeError(f"training {v.name} stopped with exit status {rc}")
+        out[v.name] = evaluate_checkpoint(run / "last.pt", work / "eval" / v.name, levels=(1, 2, 3, 4),
+                                          episodes=episodes, parser=v.parser, executor=v.executor, workers=1,
+                                          progress=False)
+    return out
+
+
+def table_of(summaries: dict, command: str) -> dict:
+    """ablations.json's layout from summaries in memory (`small_run`'s): the table a notebook shows."""
+    return _table([BY_NAME[n] for n in summaries], summaries, command)
+
+
 def table(variants: list[Variant], command: str) -> dict:
     """ablations.json: each finished variant's success per level, and its paired test against its reference."""
-    from pivot_r.core.paired import paired
-    from pivot_r.evaluation.tables import load_summary, row_privilege
+    from pivot_r.evaluation.tables import load_summary
 
     done = {v.name: load_summary(eval_dir(v)) for v in variants if (eval_dir(v) / "results.json").is_file()}
+    return _table(variants, done, command)
+
+
+def _table(variants: list[Variant], done: dict, command: str) -> dict:
+    from pivot_r.core.paired import paired
+    from pivot_r.evaluation.tables import row_privilege
+
     rows = {}
     for v in variants:
         if v.name not in done:

@@ -43,3 +43,13 @@ def test_the_table_pairs_each_finished_variant_with_its_reference(tmp_path, monk
     pair = nxt["paired_with_reference"]
     assert pair["only_variant"] == 0 and pair["only_ref"] == round(ref["level_1"] / 50) and 0 < pair["p_value"] <= 1
     assert nxt["delta"] == nxt["mean"] - ref["mean"] and "interval" in t["not_finished"]
+
+
+def test_the_wilson_interval_stays_inside_0_and_100():
+    from pivot_r.viz.ablations import wilson
+
+    lo, hi = wilson(0, 4)
+    assert lo == 0 and 48 < hi < 50            # no success in 4 is still compatible with about half
+    lo, hi = wilson(50, 100)
+    assert abs(lo - 40.4) < 0.1 and abs(hi - 59.6) < 0.1
+    assert wilson(200, 200)[1] <= 100

@@ -15,10 +15,11 @@ def test_counts_add_up_to_the_labelled_frames(small_dataset, tmp_path):
         for name in _names(info, None):
             d = read_demo(small_dataset, f, name, info)
             rsc += int((wp.rsc_frames(d["obs/state"], info.dt, info.thresholds) < d["T"]).sum())
-            pac += int((wp.pac_frames(d["primitive"]) < d["T"]).sum())
+            pac += len(wp.pac_frames(d["primitive"]))
             executed += len(set(d["primitive"].tolist()))
     totals = report["totals"]
     assert (totals["rsc"], totals["pac"], totals["primitives"]) == (rsc, pac, executed) and report["demos"] > 0
+    assert pac == executed   # one completion frame per executed primitive
     assert all(0 <= r["rsc_only"] <= r["rsc"] and 0 <= r["share_without_rsc"] <= 1
                for r in report["per_primitive"].values())
     assert report["command"].startswith("python -m pivot_r.experiments.rsc_frames")

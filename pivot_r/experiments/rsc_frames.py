@@ -5,7 +5,7 @@ waypoints lose in the ablation table, is it because they are few here (a propert
 paper's reason? `python -m pivot_r.experiments.rsc_frames` reads every demo of a dataset and counts, per
 primitive (close to, grasp, move up, ...):
 
-- `pac`: its completion frames (one per executed primitive, the demo's final frame left out);
+- `pac`: its completion frames (one per executed primitive; the last one's is the demo's final frame);
 - `rsc`: the RSC frames that fall while it runs (`pivot_r.dataset.waypoints.rsc_frames`: the hand comes to rest,
   or the gripper starts to move), and how many of them are not within one frame of a completion frame
   (`rsc_only`: what `rsc` adds to `pac`);
@@ -39,9 +39,8 @@ def count(path: str | Path) -> dict:
             d = read_demo(path, f, name, info)
             primitive, T = d["primitive"].astype(np.int64), d["T"]
             rsc = wp.rsc_frames(d["obs/state"], info.dt, info.thresholds)
-            rsc = rsc[rsc < T]                                  # the final frame is every policy's waypoint
+            rsc = rsc[rsc < T]     # rsc_frames adds the final frame, as every policy does: not a state change
             pac = wp.pac_frames(primitive)
-            pac = pac[pac < T]
             owner = primitive[rsc - 1]                          # frame k follows action k-1: its primitive
             near_pac = np.abs(rsc[:, None] - pac[None, :]).min(1) <= 1 if len(pac) else np.zeros(len(rsc), bool)
             for index in np.unique(primitive):

@@ -2,7 +2,7 @@
 
     python -m pivot_r.record --dry-run     the pipeline commands of every row, in order
     python -m pivot_r.record               run them (each one resumes; run the same command again after a stop)
-    python -m pivot_r.record --tables      data/results/main_table.json from the finished runs
+    python -m pivot_r.record --tables      data/results/main_table.json and generalization.json from the finished runs
 
 It is a list of `python -m pivot_r.pipeline` runs on one dataset and one SimCLIP, all with `--seed-set test`:
 
@@ -44,17 +44,18 @@ class Run:
 
 def runs() -> list[Run]:
     """The record's runs, the main one first (it collects the data and pretrains SimCLIP for all)."""
-    # the later runs reuse the main run's data, SimCLIP and maps, and write no tables of their own (the record's
-    # table is `--tables`; a named run's tables stage would write an ablation file, and ablations are made on dev)
+    # the later runs reuse the main run's data, SimCLIP and maps. No run writes a table: the record's tables are
+    # `--tables`, from all of them (a main run's tables stage would write a seed-0 main table under the record's
+    # name, and a named run's an ablation file, though ablations are made on dev)
     seen = ("--variations", "seen", "--stages", "train", "evaluate")
     # the main run's seen levels first and its generalisation runs last: a record cut short has its main table
     # (the encoder probes, diagnostics, wait for that last run too)
-    out = [Run("", ("--variations", "seen", "--stages", "collect", "pretrain", "maps", "train", "evaluate", "tables"))]
+    out = [Run("", ("--variations", "seen", "--stages", "collect", "pretrain", "maps", "train", "evaluate"))]
     out += [Run(f"s{k}", ("--train-seed", str(k), "--models", "pivot_r", "gr1", *seen)) for k in SEEDS[1:]]
     out.append(Run("", ("--parser", "perceived", "--models", "pivot_r", *seen)))
     out.append(Run("paper-inputs", ("--models", "pivot_r", "--set", "perceived_target=false", *seen)))
     out.append(Run("object-tokens", ("--models", "gr1", "--set", "perceived_objects=true", *seen)))
-    out.append(Run("", ()))
+    out.append(Run("", ("--stages", "probe", "train", "evaluate")))
     return out
 
 
@@ -72,24 +73,45 @@ def row_runs() -> dict[str, list]:
             "gr1_object_tokens": [run("object-tokens", "gr1")]}
 
 
+def generalization_runs() -> dict[str, dict]:
+    """Seed 0's evaluations of each model under each variation (levels 2-4; `seen` is its main-table run)."""
+    from pivot_r.core.names import MODEL_NAMES, VARIATION_NAMES
+    from pivot_r.pipeline import RunConfig
+
+    cfg = RunConfig(preset="cpu", seed_set="test")
+    return {m: {v: cfg.eval_dir(m, v) for v in VARIATION_NAMES} for m in MODEL_NAMES}
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m pivot_r.record", description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter,
                                 epilog=__doc__.split("\n\n", 1)[1])
     p.add_argument("--dry-run", action="store_true", help="print the pipeline commands, run nothing")
-    p.add_argument("--tables", action="store_true", help="write main_table.json from the finished runs only")
+    p.add_argument("--tables", action="store_true", help="write main_table.json (and generalization.json) from the finished runs only")
     args = p.parse_args(argv)
     if args.tables:
         from pivot_r.evaluation.record import record_table
+        from pivot_r.evaluation.tables import (
+            generalization_table,
+            load_summary,
+            restrict_levels,
+        )
 
         rows = row_runs()
         missing = [str(r) for paths in rows.values() for r in paths if not (r / "results.json").is_file()]
         if missing:
             print(f"[record] not finished: {len(missing)} run(s), first {missing[0]}", file=sys.stderr)
             return 1
-        out = write_json(RESULTS_DIR / "main_table.json",
-                         record_table(rows, "cpu", recorded_command("pivot_r.record", argv)))
-        print(f"[record] -> {out}")
+        command = recorded_command("pivot_r.record", argv)
+        print(f"[record] -> {write_json(RESULTS_DIR / 'main_table.json', record_table(rows, 'cpu', command))}")
+        generalization = generalization_runs()
+        if all((r / "results.json").is_file() for v in generalization.values() for r in v.values()):
+            gen = {m: {v: restrict_levels(load_summary(r), (2, 3, 4)) for v, r in by.items()}
+                   for m, by in generalization.items()}
+            out = write_json(RESULTS_DIR / "generalization.json", generalization_table(gen, "cpu", command))
+            print(f"[record] -> {out}")
+        else:
+            print("[record] generalization.json: the main run's variation runs are not finished", file=sys.stderr)
         return 0
     for run in runs():
         cmd = run.command()

@@ -10,6 +10,9 @@ def test_every_run_is_on_the_test_seeds_and_every_row_has_runs_of_its_own(capsys
     lines = capsys.readouterr().out.splitlines()
     assert len(lines) == len(record.runs()) and all("--seed-set test" in line for line in lines)
     assert sum("--parser perceived" in line for line in lines) == 1
+    # only `--tables` writes the record's tables: no run's own tables stage writes a partial one under their names
+    assert not any(" tables" in line.split("--stages", 1)[-1] for line in lines if "--stages" in line)
+    assert all("--stages" in line for line in lines)
     rows = record.row_runs()
     assert tuple(rows) == ROWS and len(rows["pivot_r"]) == len(rows["gr1"]) == len(record.SEEDS)
     paths = [p for runs in rows.values() for p in runs]

@@ -1,6 +1,6 @@
 """Synchronous against asynchronous execution on this machine, on the real clock (docs/design.md §11, §13):
 
-    python -m pivot_r.bench ahe [--presets cpu paper] [--parsers grounded smollm] [--seconds S]
+    python -m pivot_r.bench ahe [--presets cpu paper] [--parsers grounded perceived smollm] [--seconds S]
 
 For each preset and parser: a PIVOT-R of the preset's shapes (random weights when no trained checkpoint is given:
 the cost does not depend on them), the preset's image encoder, the real env rendering 224-px frames, and the real
@@ -75,7 +75,8 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m pivot_r.bench ahe", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--presets", nargs="+", default=["cpu", "paper"], choices=["cpu", "paper"])
-    p.add_argument("--parsers", nargs="+", default=["grounded", "smollm"], choices=["grounded", "smollm"])
+    p.add_argument("--parsers", nargs="+", default=["grounded", "perceived", "smollm"],
+                   choices=["grounded", "perceived", "smollm"])
     p.add_argument("--rates", type=float, nargs=3, default=[1.0, 10 / 3, 10.0], metavar=("PARSER", "SCENE", "ACTION"),
                    help="module rates in Hz (default 1, 3.33, 10: the paper's 3:10:30 at a 10 Hz control rate)")
     p.add_argument("--seconds", type=float, default=config.smoke_or(20.0, 2.0), help="AHE run length per setting, in control steps' time (steps = seconds x action rate)")

@@ -195,17 +195,16 @@ def check_settings(cfg: RunConfig) -> None:
             raise ValueError(f"train {m}: {e}") from None
 
 
-def changed_runs(cfg: RunConfig) -> list[str]:
-    """The trained models whose checkpoint this run's training would change: its preset, as this run's --set
-    settings make it, is not the one the checkpoint was trained with. Training would resume such a checkpoint in
-    place (a new budget of steps is a legal resume) and its evaluations, which name the checkpoint, could then
-    never resume: such a run needs its own --name. One line per model."""
+def trained_states(cfg: RunConfig) -> dict[str, tuple[list[str], bool]]:
+    """Per model with a readable checkpoint: the preset fields in which this run's settings (its preset, as its --set
+    settings make it, resolved as the model resolves it) differ from the checkpoint's, and whether the checkpoint
+    has run its whole budget."""
     from pivot_r.models import resolve_config
     from pivot_r.models.config import ModelConfig
     from pivot_r.training.checkpoint import load_checkpoint
     from pivot_r.training.settings import check_settings as check_train_settings
 
-    problems = []
+    states = {}
     for m in cfg.models:
         path = cfg.ckpt(m)
         if not path.is_file():
@@ -218,13 +217,21 @@ def changed_runs(cfg: RunConfig) -> list[str]:
         # as the model resolves it (its prompt and perceived-target defaults), which is what its checkpoint records
         new = resolve_config(m, check_train_settings(cfg.preset, cfg.overrides_for(m)), saved["token_dim"],
                              saved["text_dim"]).to_dict()
-        differ = [k for k in new if k not in ("token_dim", "text_dim") and new[k] != saved.get(k)]
-        if differ:
-            detail = ", ".join(f"{k} {saved.get(k)!r} there, {new[k]!r} here" for k in differ)
-            problems.append(f"{path.parent} is trained with other settings ({detail}): a --set that changes a trained "
-                            "run needs its own --name (its own checkpoints and evaluations), or give the settings it "
-                            "was trained with")
-    return problems
+        differ = [f"{k} {saved.get(k)!r} there, {new[k]!r} here" for k in new
+                  if k not in ("token_dim", "text_dim") and new[k] != saved.get(k)]
+        states[m] = (differ, int(ck.get("step", 0)) >= int(saved["steps"]))
+    return states
+
+
+def changed_runs(cfg: RunConfig, states: dict | None = None) -> list[str]:
+    """The trained models whose checkpoint this run's training would change: its preset, as this run's --set
+    settings make it, is not the one the checkpoint was trained with. Training would resume such a checkpoint in
+    place (a new budget of steps is a legal resume) and its evaluations, which name the checkpoint, could then
+    never resume: such a run needs its own --name. One line per model."""
+    states = trained_states(cfg) if states is None else states
+    return [f"{cfg.ckpt(m).parent} is trained with other settings ({', '.join(differ)}): a --set that changes a "
+            "trained run needs its own --name (its own checkpoints and evaluations), or give the settings it was "
+            "trained with" for m, (differ, _) in states.items() if differ]
 
 
 def commands(cfg: RunConfig) -> dict[str, list[list[str]]]:
@@ -387,13 +394,20 @@ def main(argv=None) -> int:
                         model_overrides=tuple(args.model_overrides), waypoints=args.waypoints or "",
                         encoder=args.encoder, seed_set=args.seed_set)
         check_settings(cfg)  # every --set, before any stage runs
-        changed = changed_runs(cfg) if "train" in args.stages else []
+        states = trained_states(cfg) if "train" in args.stages else {}
+        changed = changed_runs(cfg, states)
         if changed:
             raise ValueError(changed[0])
     except ValueError as e:
         p.error(str(e))
     command = recorded_command("pivot_r.pipeline", argv)
     plan = commands(cfg)
+    # a finished training's train command would only load the data to say so (a minute a model with the cpu
+    # preset's feature cache): skipped, and said
+    done = [m for m, (differ, finished) in states.items() if finished and not differ]
+    if done and not args.dry_run:
+        print(f"[pipeline] train: finished already, not run again: {', '.join(done)}", flush=True)
+        plan["train"] = [c for c in plan["train"] if c[c.index("--model") + 1] not in done]
     for stage in STAGES:
         if stage not in args.stages:
             continue

@@ -124,16 +124,16 @@ def test_parse_checks_its_out_before_the_measurement(tmp_path, capsys, monkeypat
     assert list(json.loads(other.read_text())) == ["parsers"]  # asked: replaced, not merged
 
 
-def _fake_checkpoint(path: Path, model: str, preset: str = "cpu", **changes) -> None:
-    """A checkpoint as the pipeline reads it (only its preset, with the digest every load checks): the preset as
-    `model` resolves it."""
+def _fake_checkpoint(path: Path, model: str, preset: str = "cpu", step: int = 0, **changes) -> None:
+    """A checkpoint as the pipeline reads it (only its preset and step, with the digest every load checks): the
+    preset as `model` resolves it."""
     from pivot_r.models import resolve_config
     from pivot_r.models.config import PRESETS
     from pivot_r.training.checkpoint import FORMAT, VERSION, save_checkpoint
 
     cfg = resolve_config(model, PRESETS[preset].override(**changes), 340, 384)
     path.parent.mkdir(parents=True)
-    save_checkpoint({"format": FORMAT, "version": VERSION, "preset": cfg.to_dict()}, path)
+    save_checkpoint({"format": FORMAT, "version": VERSION, "preset": cfg.to_dict(), "step": step}, path)
 
 
 def test_a_set_that_changes_a_trained_run_needs_its_own_name(tmp_path, monkeypatch, capsys):
@@ -151,6 +151,18 @@ def test_a_set_that_changes_a_trained_run_needs_its_own_name(tmp_path, monkeypat
     _fake_checkpoint(pipeline.RunConfig().ckpt("gr1"), "gr1", perceived_target=True)
     line = refused(capsys, lambda: pipeline.main(["--dry-run", "--models", "gr1"]))
     assert "perceived_target True there, False here" in line
+
+
+def test_a_finished_training_is_not_run_again(tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr(pipeline, "DATA_DIR", tmp_path)
+    monkeypatch.setattr(pipeline, "unfinished_encoder", lambda cfg: None)  # no SimCLIP is pretrained in tmp_path
+    _fake_checkpoint(pipeline.RunConfig().ckpt("pivot_r"), "pivot_r", step=5000)
+    _fake_checkpoint(pipeline.RunConfig().ckpt("gr1"), "gr1", step=4000)  # cut short: trains on
+    calls = []
+    monkeypatch.setattr(pipeline.subprocess, "call", lambda cmd: calls.append(cmd) or 0)
+    assert pipeline.main(["--models", "pivot_r", "gr1", "--stages", "train"]) == 0
+    assert "finished already, not run again: pivot_r" in capsys.readouterr().out
+    assert [c[c.index("--model") + 1] for c in calls] == ["gr1"]
 
 
 # ------------------------------------------------------------------------------------- 2. one writer per output

@@ -100,21 +100,19 @@ def eval_dir(v: Variant) -> Path:
 
 
 def commands(v: Variant, python: str = sys.executable) -> list[list[str]]:
-    """The pipeline run that trains (when it has its own training) and evaluates it, or the evaluation alone."""
+    """The pipeline run that trains and evaluates a variant with a training of its own; for one without, the
+    evaluation of the reference's checkpoint with its parser and executor."""
     from pivot_r.pipeline import RunConfig
-    from pivot_r.sim.seeds import SEED_SETS
 
-    dataset = str(DATA_DIR / "miniwave.hdf5")  # every variant trains on the record's data
-    pipeline = [python, "-m", "pivot_r.pipeline", "--preset", "cpu", "--seed-set", "dev", "--name", v.run,
-                "--dataset", dataset, "--models", "pivot_r", "--variations", "seen", "--set", f"steps={BUDGET_STEPS}"]
     if v.train is not None:
-        return [[*pipeline, *v.train, "--stages", "train", "evaluate"]]
-    if v.parser in ("oracle", "grounded", "perceived") and v.executor == "sync":
-        return [[*pipeline, "--parser", v.parser, "--stages", "evaluate"]]
-    ckpt = RunConfig(preset="cpu", name=v.run).ckpt("pivot_r")
-    return [[python, "-m", "pivot_r.evaluate", "--ckpt", str(ckpt), "--levels", "1", "2", "3", "4", "--episodes", "50",
-             "--parser", v.parser, "--executor", v.executor, "--seed", str(SEED_SETS["dev"]), "--workers", "2",
-             "--out", str(eval_dir(v))]]
+        dataset = str(DATA_DIR / "miniwave.hdf5")  # every variant trains on the record's data
+        return [[python, "-m", "pivot_r.pipeline", "--preset", "cpu", "--seed-set", "dev", "--name", v.run,
+                 "--dataset", dataset, "--models", "pivot_r", "--variations", "seen", "--set", f"steps={BUDGET_STEPS}",
+                 *v.train, "--stages", "train", "evaluate"]]
+    run = RunConfig(preset="cpu", name=v.run, seed_set="dev")  # the pipeline's episodes, seeds and workers
+    return [[python, "-m", "pivot_r.evaluate", "--ckpt", str(run.ckpt("pivot_r")), "--levels", "1", "2", "3", "4",
+             "--episodes", str(run.eval_episodes), "--parser", v.parser, "--executor", v.executor, "--seed",
+             str(run.eval_seed), "--workers", str(run.workers), "--out", str(eval_dir(v)), "--replays"]]
 
 
 def small_run(names, dataset, cache, encoder: str, work, steps: int, episodes: int, preset: str = "smoke") -> dict:
@@ -128,13 +126,12 @@ def small_run(names, dataset, cache, encoder: str, work, steps: int, episodes: i
     variants = [BY_NAME[REFERENCE]] + [BY_NAME[n] for n in names if n != REFERENCE]
     out = {}
     for v in variants:
-        run = work / v.run
-        if not (run / "last.pt").exists():
-            rc = train.main(["--model", "pivot_r", "--preset", preset, "--steps", str(steps), "--dataset", str(dataset),
-                             "--cache", str(cache), "--image-encoder", encoder, "--out", str(run), "--threads", "1",
-                             "--resume", *(v.train or ())])
-            if rc:
-                raise RuntimeError(f"training {v.name} stopped with exit status {rc}")
+        run = work / v.run  # --resume: a run cut short goes on, a finished one is only read
+        rc = train.main(["--model", "pivot_r", "--preset", preset, "--steps", str(steps), "--dataset", str(dataset),
+                         "--cache", str(cache), "--image-encoder", encoder, "--out", str(run), "--threads", "1",
+                         "--resume", *(v.train or ())])
+        if rc:
+            raise RuntimeError(f"training {v.name} stopped with exit status {rc}")
         out[v.name] = evaluate_checkpoint(run / "last.pt", work / "eval" / v.name, levels=(1, 2, 3, 4),
                                           episodes=episodes, parser=v.parser, executor=v.executor, workers=1,
                                           progress=False)
@@ -156,16 +153,14 @@ def table(variants: list[Variant], command: str) -> dict:
 
 def _table(variants: list[Variant], done: dict, command: str) -> dict:
     from pivot_r.core.paired import paired
-    from pivot_r.evaluation.tables import row_privilege
+    from pivot_r.evaluation.tables import success_row
 
     rows = {}
     for v in variants:
         if v.name not in done:
             continue
         s = done[v.name]
-        row = {f"level_{lv}": s["success"][f"level_{lv}"] for lv in s["levels"]}
-        row.update(mean=s["success"]["mean"], episodes_per_level=s["episodes_per_level"], group=v.group,
-                   what=v.what, paper_delta=v.paper_delta, **row_privilege(s))
+        row = {**success_row(s), "group": v.group, "what": v.what, "paper_delta": v.paper_delta}
         ref = done.get(v.reference)
         if v.name != REFERENCE and ref is not None:
             pair = paired(ref, s, "ref", "variant")

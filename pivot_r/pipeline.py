@@ -31,6 +31,7 @@ import json
 import shlex
 import subprocess
 import sys
+from collections.abc import Collection
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 
@@ -234,8 +235,8 @@ def changed_runs(cfg: RunConfig, states: dict | None = None) -> list[str]:
             "trained with" for m, (differ, _) in states.items() if differ]
 
 
-def commands(cfg: RunConfig) -> dict[str, list[list[str]]]:
-    """The command lines of every stage, in order."""
+def commands(cfg: RunConfig, trained: Collection[str] = ()) -> dict[str, list[list[str]]]:
+    """The command lines of every stage, in order; none to train the models in `trained` (finished already)."""
     py = [*cfg.python, "-m"]
     simclip = simclip_checkpoint()
     out: dict[str, list[list[str]]] = {s: [] for s in STAGES}
@@ -282,7 +283,7 @@ def commands(cfg: RunConfig) -> dict[str, list[list[str]]]:
                    str(cfg.train_procs), "-m", "pivot_r.train", "--threads", "1"]
     else:
         trainer = [*py, "pivot_r.train", "--threads", str(cfg.workers)]
-    for m in cfg.models:
+    for m in (m for m in cfg.models if m not in trained):
         out["train"].append([*trainer, "--model", m, "--preset", cfg.preset, "--dataset", str(cfg.dataset),
                              "--image-encoder", cfg.encoder, "--seed", str(cfg.train_seed),
                              "--out", str(cfg.ckpt(m).parent), "--resume",
@@ -303,7 +304,7 @@ def write_tables(cfg: RunConfig, command: str) -> list[Path]:
     """main_table.json from the level 1-4 runs under `seen`, generalization.json from levels 2-4 under each
     variation (`seen` is then its levels 2-4 only, as in the paper). A table whose runs are not all finished
     is not written (and says so); the other one still is."""
-    from pivot_r.evaluation.tables import RESULTS_NAME, ablation_table, generalization_table, load_summary, main_table, restrict_levels
+    from pivot_r.evaluation.tables import RESULTS_NAME, ablation_table, main_table
 
     def finished(variations):
         missing = [cfg.eval_dir(m, v) for m in cfg.models for v in variations
@@ -326,11 +327,17 @@ def write_tables(cfg: RunConfig, command: str) -> list[Path]:
                            record=cfg.seed_set == "test")
         written.append(write_json(RESULTS_DIR / cfg.table_name("main_table"), table))
     if len(cfg.variations) > 1 and finished(cfg.variations):  # seen alone is no generalisation table
-        gen_runs = {m: {v: restrict_levels(load_summary(cfg.eval_dir(m, v)), (2, 3, 4)) for v in cfg.variations}
-                    for m in cfg.models}
-        written.append(write_json(RESULTS_DIR / cfg.table_name("generalization"),
-                                   generalization_table(gen_runs, cfg.preset, command)))
+        written.append(write_json(RESULTS_DIR / cfg.table_name("generalization"), generalization(cfg, command)))
     return written
+
+
+def generalization(cfg: RunConfig, command: str) -> dict:
+    """The generalisation table of a run's finished evaluations: levels 2-4 under each variation."""
+    from pivot_r.evaluation.tables import generalization_table, load_summary, restrict_levels
+
+    runs = {m: {v: restrict_levels(load_summary(cfg.eval_dir(m, v)), (2, 3, 4)) for v in cfg.variations}
+            for m in cfg.models}
+    return generalization_table(runs, cfg.preset, command)
 
 
 def main(argv=None) -> int:
@@ -401,13 +408,12 @@ def main(argv=None) -> int:
     except ValueError as e:
         p.error(str(e))
     command = recorded_command("pivot_r.pipeline", argv)
-    plan = commands(cfg)
     # a finished training's train command would only load the data to say so (a minute a model with the cpu
-    # preset's feature cache): skipped, and said
-    done = [m for m, (differ, finished) in states.items() if finished and not differ]
-    if done and not args.dry_run:
+    # preset's feature cache): skipped, and said (a dry run lists every command, whatever this machine holds)
+    done = [] if args.dry_run else [m for m, (differ, finished) in states.items() if finished and not differ]
+    if done:
         print(f"[pipeline] train: finished already, not run again: {', '.join(done)}", flush=True)
-        plan["train"] = [c for c in plan["train"] if c[c.index("--model") + 1] not in done]
+    plan = commands(cfg, done)
     for stage in STAGES:
         if stage not in args.stages:
             continue

@@ -73,29 +73,17 @@ def row_runs() -> dict[str, list]:
             "gr1_object_tokens": [run("object-tokens", "gr1")]}
 
 
-def generalization_runs() -> dict[str, dict]:
-    """Seed 0's evaluations of each model under each variation (levels 2-4; `seen` is its main-table run)."""
-    from pivot_r.core.names import MODEL_NAMES, VARIATION_NAMES
-    from pivot_r.pipeline import RunConfig
-
-    cfg = RunConfig(preset="cpu", seed_set="test")
-    return {m: {v: cfg.eval_dir(m, v) for v in VARIATION_NAMES} for m in MODEL_NAMES}
-
-
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m pivot_r.record", description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter,
                                 epilog=__doc__.split("\n\n", 1)[1])
     p.add_argument("--dry-run", action="store_true", help="print the pipeline commands, run nothing")
-    p.add_argument("--tables", action="store_true", help="write main_table.json (and generalization.json) from the finished runs only")
+    p.add_argument("--tables", action="store_true",
+                   help="write main_table.json (and generalization.json) from the finished runs only")
     args = p.parse_args(argv)
     if args.tables:
         from pivot_r.evaluation.record import record_table
-        from pivot_r.evaluation.tables import (
-            generalization_table,
-            load_summary,
-            restrict_levels,
-        )
+        from pivot_r.pipeline import RunConfig, generalization
 
         rows = row_runs()
         missing = [str(r) for paths in rows.values() for r in paths if not (r / "results.json").is_file()]
@@ -104,12 +92,9 @@ def main(argv=None) -> int:
             return 1
         command = recorded_command("pivot_r.record", argv)
         print(f"[record] -> {write_json(RESULTS_DIR / 'main_table.json', record_table(rows, 'cpu', command))}")
-        generalization = generalization_runs()
-        if all((r / "results.json").is_file() for v in generalization.values() for r in v.values()):
-            gen = {m: {v: restrict_levels(load_summary(r), (2, 3, 4)) for v, r in by.items()}
-                   for m, by in generalization.items()}
-            out = write_json(RESULTS_DIR / "generalization.json", generalization_table(gen, "cpu", command))
-            print(f"[record] -> {out}")
+        seed0 = RunConfig(preset="cpu", seed_set="test")  # the main run (seed 0) under every variation
+        if all((seed0.eval_dir(m, v) / "results.json").is_file() for m in seed0.models for v in seed0.variations):
+            print(f"[record] -> {write_json(RESULTS_DIR / 'generalization.json', generalization(seed0, command))}")
         else:
             print("[record] generalization.json: the main run's variation runs are not finished", file=sys.stderr)
         return 0

@@ -146,6 +146,13 @@ def row_privilege(s: Mapping) -> dict:
     return {"parser": s["parser"]["name"], "privileged": bool(flag), "inputs": inputs}
 
 
+def success_row(s: Mapping, **extra) -> dict:
+    """A table row of one run: success (%) per level, mean, `extra`, episodes per level, parser, inputs, privilege."""
+    row = {f"level_{lv}": s["success"][f"level_{lv}"] for lv in s["levels"]}
+    row.update(mean=s["success"]["mean"], **extra, episodes_per_level=s["episodes_per_level"], **row_privilege(s))
+    return row
+
+
 def main_table(runs: Mapping[str, object], preset: str, command: str, record: bool = False) -> dict:
     """The paper's main table from one run per model: success (%) per level, mean, the policy's ms per step
     (mean, as the paper's "average time for the model to execute one step"), episodes per level, and the row's
@@ -160,10 +167,7 @@ def main_table(runs: Mapping[str, object], preset: str, command: str, record: bo
             raise ValueError(f"a table of record is made on the test seeds only; {elsewhere[0]} was not")
     models = {}
     for name, s in summaries.items():
-        row = {f"level_{lv}": s["success"][f"level_{lv}"] for lv in s["levels"]}
-        row.update(mean=s["success"]["mean"], ms_per_step=s["ms_per_step"]["policy"]["mean"],
-                   episodes_per_level=s["episodes_per_level"], **row_privilege(s))
-        models[name] = row
+        models[name] = success_row(s, ms_per_step=s["ms_per_step"]["policy"]["mean"])
     table = {"preset": preset, **_table_header(summaries.values(), mixed_parsers=record), "command": command,
              "models": models}
     ours = summaries.get("pivot_r")

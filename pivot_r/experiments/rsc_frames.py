@@ -42,7 +42,7 @@ def count(path: str | Path) -> dict:
             rsc = rsc[rsc < T]     # rsc_frames adds the final frame, as every policy does: not a state change
             pac = wp.pac_frames(primitive)
             owner = primitive[rsc - 1]                          # frame k follows action k-1: its primitive
-            near_pac = np.abs(rsc[:, None] - pac[None, :]).min(1) <= 1 if len(pac) else np.zeros(len(rsc), bool)
+            near_pac = np.abs(rsc[:, None] - pac[None, :]).min(1) <= 1   # pac always holds the final frame
             for index in np.unique(primitive):
                 row = per[d["plan"][index].name]
                 mine = owner == index

@@ -8,11 +8,8 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 
-# the paper's ablation table: mean success (%) over its four levels; its PIVOT-R (74.19) runs under AHE
-PAPER_MEANS: dict[str, float] = {
-    "pac+rsc": 74.19, "pac": 69.10, "rsc": 43.65, "next": 44.45, "interval": 48.52, "final": 61.36,
-    "pixel_decoder": 66.32, "large_action": 71.23, "sync": 77.11,
-}
+from pivot_r.ablate import SETS
+
 LEVELS = ("level_1", "level_2", "level_3", "level_4")
 
 
@@ -47,8 +44,7 @@ def bars(df: pd.DataFrame, title: str = "", size: tuple[float, float] = (9.0, 3.
     hollow marker (where the paper has the variant)."""
     fig, ax = plt.subplots(figsize=size)
     x = np.arange(len(df))
-    ax.bar(x, df["Mean"], color=[f"C{['waypoints', 'modules', 'parsers', 'conditions', 'smollm'].index(g)}"
-                                 for g in df["group"]], alpha=0.8)
+    ax.bar(x, df["Mean"], color=[f"C{SETS.index(g)}" for g in df["group"]], alpha=0.8)  # a colour per group
     ax.errorbar(x, df["Mean"], yerr=[df["Mean"] - df["95% lo"], df["95% hi"] - df["Mean"]], fmt="none",
                 ecolor="black", capsize=3, lw=1)
     if "pac+rsc" in df.index:

@@ -1,6 +1,11 @@
 """The results registry names every committed result, and data/results/INDEX.md is what it generates."""
 from __future__ import annotations
 
+import argparse
+import importlib
+import shlex
+from pathlib import Path
+
 import pytest
 
 from pivot_r.core import registry
@@ -32,3 +37,55 @@ def test_a_new_file_is_reported_until_registered(tmp_path):
 def test_the_index_is_up_to_date():
     index = registry.results_dir() / "INDEX.md"
     assert index.read_text() == registry.index_markdown(), "run `python -m pivot_r.core.registry`"
+
+
+class _Parsed(Exception):
+    def __init__(self, namespace):
+        self.namespace = namespace
+
+
+def _parsed(command, monkeypatch):
+    """The argparse namespace `command` gets from the current code, without running it."""
+    words = shlex.split(command)
+    assert words[:2] == ["python", "-m"], command
+    module = importlib.import_module(words[2])
+    if hasattr(module, "__path__"):  # a package run with -m: its __main__
+        module = importlib.import_module(words[2] + ".__main__")
+    original = argparse.ArgumentParser.parse_args
+
+    def parse_only(self, args=None, namespace=None):
+        raise _Parsed(original(self, args, namespace))
+
+    monkeypatch.setattr(argparse.ArgumentParser, "parse_args", parse_only)
+    try:
+        module.main(words[3:])
+    except _Parsed as parsed:
+        return words[2], parsed.namespace
+    finally:
+        monkeypatch.setattr(argparse.ArgumentParser, "parse_args", original)
+    raise AssertionError(f"{command}: main() returned without parsing its arguments")
+
+
+@pytest.mark.parametrize("result", [r for r in registry.RESULTS if r.kind != "superseded"], ids=lambda r: r.path)
+def test_every_recorded_command_parses_and_writes_its_own_file(result, monkeypatch, capsys):
+    """A committed command must still run with the current code (its arguments parse) and write where the result
+    is: a `--out` inside the result, or the pipeline's tables naming it."""
+    from pivot_r.core.config import ROOT
+
+    commands = registry.commands(result)
+    if not commands:
+        pytest.skip(f"{result.path} records no command")
+    own = (registry.results_dir() / result.path).resolve()
+    for command in commands:
+        module, ns = _parsed(command, monkeypatch)
+        if module == "pivot_r.pipeline":
+            from pivot_r import pipeline
+
+            assert pipeline.main([*shlex.split(command)[3:], "--dry-run"]) == 0
+            tables = [line for line in capsys.readouterr().out.splitlines() if line.startswith("[pipeline] tables:")]
+            assert tables and str(own) in tables[0], (command, tables)
+        elif getattr(ns, "out", None):
+            out = Path(ns.out)
+            out = (out if out.is_absolute() else ROOT / out).resolve()
+            companion = own.parent == out.parent and own.stem.startswith(out.stem + "_")  # encoder_probe's _details
+            assert out == own or own in out.parents or companion, (command, out)

@@ -355,66 +355,6 @@ def test_shown_path_is_relative_inside_the_repository(tmp_path):
     assert vt.shown_path(tmp_path / "x.json") == tmp_path / "x.json"  # PIVOT_R_DATA outside the repository
 
 
-def _committed_ablations():
-    import json
-
-    from pivot_r.core import config
-
-    paths = sorted(config.RESULTS_DIR.glob("ablation_*.json"))
-    main = json.loads((config.RESULTS_DIR / "main_table.json").read_text())
-    return {p.stem.removeprefix("ablation_"): json.loads(p.read_text()) for p in paths}, main, config.RESULTS_DIR / "eval"
-
-
-def test_ablation_frame_as_recorded_reads_each_files_own_reference():
-    tables, _, _ = _committed_ablations()
-    assert {"label_sigma", "more_demos"} <= set(tables)
-    frame = vt.ablation_frame(tables)
-    assert frame.index.names == ["compared with", "ablation", "model"]
-    assert len(frame) == sum(len(t["models"]) for t in tables.values())
-    row = frame.loc[("as recorded", "more_demos", "PIVOT-R")]
-    more = tables["more_demos"]
-    assert row["Mean"] == more["models"]["pivot_r"]["mean"]
-    assert row["compared-with mean"] == more["main_run"]["pivot_r"]["mean"]
-    assert row["change"] == row["Mean"] - row["compared-with mean"]
-    # the soft-target ablation names its reference "one_hot"
-    assert frame.loc[("as recorded", "label_sigma", "BC-Z"), "compared-with mean"] == tables["label_sigma"]["one_hot"]["bcz"]["mean"]
-    assert pd.isna(row["p (paired)"]) and pd.isna(row["variant only"])  # its runs predate the outcomes
-    with pytest.raises(ValueError, match="no ablation"):
-        vt.ablation_frame({})
-
-
-def test_ablation_frame_compares_each_ablation_with_the_run_it_was_measured_against():
-    tables, main, eval_dir = _committed_ablations()
-    frame = vt.ablation_frame(tables, vt.ABLATION_REFERENCES, main, eval_dir)
-    names = set(frame.index.get_level_values("ablation"))
-    # the main run's own row, the repeats and the screen's control have none
-    assert not names & {"perceived-lag10", "perceived-s0", "perceived-s1", "perceived-rebuilt", "perceived-r4",
-                        "s700-control"}
-    for (ref, name, model), row in frame.iterrows():
-        assert vt.ABLATION_REFERENCES[name] == ref
-        key = vt.model_key(model)
-        reference = main["models"] if ref == "main run" else tables[ref]["models"]
-        assert row["compared-with mean"] == reference[key]["mean"], (name, model)
-    # the screen against its own control, not the full-budget run, with the paired test from the outcomes
-    screen = frame.loc[("s700-control", "s700-paper", "GR-1")]
-    assert screen["compared-with mean"] == tables["s700-control"]["models"]["gr1"]["mean"]
-    a = vt.committed_evaluation("s700-paper", "gr1", eval_dir=eval_dir)
-    b = vt.committed_evaluation("s700-control", "gr1", eval_dir=eval_dir)
-    from pivot_r.core.paired import paired
-
-    pair = paired(a, b, "variant", "main_run")
-    assert (screen["variant only"], screen["reference only"], screen["p (paired)"]) == (
-        pair["variant_only"], pair["main_run_only"], pair["p_value"])
-    # the file's own paired test where its reference is the main run; none shown where no outcomes were kept
-    nxt = frame.loc[("main run", "next-frame", "PIVOT-R")]
-    assert nxt["p (paired)"] == tables["next-frame"]["paired_with_main_run"]["pivot_r"]["p_value"]
-    noscene = frame.loc[("perceived", "perceived-noscene", "PIVOT-R")]
-    assert noscene["compared-with mean"] == tables["perceived"]["models"]["pivot_r"]["mean"]
-    assert pd.isna(noscene["p (paired)"]) and pd.isna(noscene["variant only"])
-    # groups in the order the references name them: the main run's first
-    assert frame.index[0][0] == "main run"
-
-
 def test_paired_columns_read_the_tables_episode_by_episode_comparison():
     pair = {"episodes": 200, "pivot_r_only": 25, "gr1_only": 28, "p_value": 0.784}
     table = {"models": {"pivot_r": {"mean": 67.5}, "gr1": {"mean": 69.0}}, "paired_with_pivot_r": {"gr1": pair}}
@@ -426,49 +366,21 @@ def test_paired_columns_read_the_tables_episode_by_episode_comparison():
         "episodes": 150, "pivot_r_only": 12, "gr1_only": 25, "p_value": 0.047}}}})  # generalization.json's
     assert per_variation.index.names == ["baseline", "variation"]
     assert per_variation.loc[("GR-1", "Unseen table"), "p (paired)"] == 0.047
-    ablation = {"models": {"pivot_r": {"mean": 60.0}}, "main_run": {"pivot_r": {"mean": 67.5}},
-                "paired_with_main_run": {"pivot_r": {"episodes": 200, "variant_only": 9, "main_run_only": 24,
-                                                     "p_value": 0.0135}}}
-    row = vt.ablation_frame({"next": ablation}).loc[("as recorded", "next", "PIVOT-R")]
-    assert (row["variant only"], row["reference only"], row["p (paired)"]) == (9, 24, 0.0135)
+    record = vt.paired_frame({"paired_with_pivot_r": {"gr1": {"episodes": 600, "seed_pairs": 3, "pivot_r_only": 90,
+                                                               "other_only": 40, "p_value": 1e-5}}})
+    assert record.loc["GR-1", "baseline only"] == 40  # the table of record's pooled pairs
 
 
-def _results(tmp_path, run, model, parser, successes, mean, **extra):
-    import json
-
-    folder = tmp_path / ("cpu" if run is None else f"cpu-{run}") / f"{model}-{parser}" / "seen"
-    folder.mkdir(parents=True)
-    keys = [f"1/pick/{i}" for i in range(len(successes))]
-    (folder / "results.json").write_text(json.dumps({
-        "success": {"mean": mean}, "outcomes": {"key": keys, "success": successes} if successes else None,
-        "steps": 100, "parser_failures": 3, "ms_per_step": {"parser": {"p50": 0.2}}, **extra}))
-
-
-def test_parser_comparison_pairs_the_same_checkpoint_under_two_parsers(tmp_path):
-    _results(tmp_path, "a", "pivot_r", "oracle", [True, True, False, False], 50.0)
-    _results(tmp_path, "a", "pivot_r", "grounded", [True, False, True, True], 75.0)
-    _results(tmp_path, "b", "pivot_r", "oracle", [], 40.0)        # no outcomes kept: no paired test
-    _results(tmp_path, "b", "pivot_r", "grounded", [], 35.0)
-    _results(tmp_path, "c", "pivot_r", "oracle", [True], 100.0)   # never run with the parser: no row
-    assert vt.committed_evaluation("c", "pivot_r", "grounded", eval_dir=tmp_path) is None
-    frame = vt.parser_comparison(["a", "b", "c"], eval_dir=tmp_path)
-    assert list(frame.index) == ["a", "b"]
-    a = frame.loc["a"]
-    assert (a["oracle mean"], a["grounded mean"], a["change"]) == (50.0, 75.0, 25.0)
-    assert (a["grounded only"], a["oracle only"]) == (2, 1) and a["p (paired)"] == 1.0
-    assert a["steps without a usable answer"] == 3 and a["grounded ms p50"] == 0.2
-    assert pd.isna(frame.loc["b", "grounded only"]) and pd.isna(frame.loc["b", "p (paired)"])
-
-
-def test_sensitivity_frame_reads_each_condition():
-    pivot = {"conditions": {"real": {"all": 0.02}, "waypoint_true": {"all": 0.03}, "waypoint_current": {"all": 0.05}}}
-    gr1 = {"conditions": {"real": {"all": 0.03, "xyz": 0.1}}}
-    frame = vt.sensitivity_frame({"PIVOT-R": pivot, "GR-1": gr1})
-    assert frame.loc["PIVOT-R"].tolist() == [0.02, 0.03, 0.05]
-    assert frame.loc["GR-1", "real"] == 0.03 and np.isnan(frame.loc["GR-1", "waypoint_true"])
-    assert vt.sensitivity_frame({"GR-1": gr1}, ("real",), "xyz").loc["GR-1", "real"] == 0.1
-    with pytest.raises(ValueError, match="no sensitivity"):
-        vt.sensitivity_frame({})
+def test_seed_frame_and_dots_show_each_training_seed_and_the_interval():
+    table = {"models": {"pivot_r": {"mean": 66.0, "seed_means": [67.5, 63.0, 67.5], "ci95": [59.6, 72.4]},
+                        "rt1": {"mean": 37.5}}}
+    frame = vt.seed_frame(table)
+    assert list(frame.index) == ["PIVOT-R"]  # one seed: no row
+    assert frame.loc["PIVOT-R"].tolist() == [67.5, 63.0, 67.5, 66.0, 59.6, 72.4]
+    fig = vt.seed_dots(frame)
+    assert len(fig.axes[0].lines) == 3
+    with pytest.raises(ValueError, match="several seeds"):
+        vt.seed_frame({"models": {"rt1": {"mean": 37.5}}})
 
 
 def test_distinct_steps_pick_the_pictures_that_differ():

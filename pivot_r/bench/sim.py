@@ -5,6 +5,7 @@
 from __future__ import annotations
 
 import os
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -88,6 +89,9 @@ def main(argv=None) -> int:
     print(f"demos/min, 2 workers                            : {two['demos_per_minute']:8.1f}   (x{result['worker_speedup']})")
     print(f"mean demo length {one['mean_length']} steps; {result['machine']}")
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    write_json(Path(args.out), result, indent=2)
+    from pivot_r.core.command import recorded_command
+
+    command = recorded_command("pivot_r.bench", ["sim", *(sys.argv[1:] if argv is None else argv)])
+    write_json(Path(args.out), {**result, "command": command}, indent=2)
     print(f"wrote {args.out}")
     return 0

@@ -419,7 +419,9 @@ def main(argv=None) -> int:
         raise
     if args.summary_json:
         Path(args.summary_json).parent.mkdir(parents=True, exist_ok=True)
-        write_json(Path(args.summary_json), summary, indent=2)
+        from pivot_r.core.command import recorded_command
+
+        write_json(Path(args.summary_json), {**summary, "command": recorded_command("pivot_r.collect", argv)}, indent=2)
     if not summary["written"]:
         print(f"collect: every one of the {summary['attempted']} episode(s) failed: nothing was written to "
               f"{args.out}", file=sys.stderr)

@@ -48,9 +48,11 @@ PAPER_GENERALIZATION: dict[str, dict[str, float]] = {
     "surfer": {"seen": 48.07, "unseen_table": 46.67, "changing_light": 45.83, "more_distractors": 40.83},
 }
 LABELS = {"pivot_r": "PIVOT-R", "rt1": "RT-1", "bcz": "BC-Z", "gr1": "GR-1", "surfer": "Surfer",
-          "expert": "expert (privileged)", "zeros": "zeros"}
+          "expert": "expert (privileged)", "zeros": "zeros", "pivot_r_perceived": "PIVOT-R, perceived parser",
+          "pivot_r_paper_inputs": "PIVOT-R, paper's inputs", "gr1_object_tokens": "GR-1, object tokens"}
 COLORS = {"pivot_r": "#d62728", "rt1": "#1f77b4", "bcz": "#2ca02c", "gr1": "#9467bd", "surfer": "#8c564b",
-          "expert": "#7f7f7f", "zeros": "#bcbd22"}
+          "expert": "#7f7f7f", "zeros": "#bcbd22", "pivot_r_perceived": "#ff7f0e", "pivot_r_paper_inputs": "#e377c2",
+          "gr1_object_tokens": "#17becf"}
 COLUMN_TITLES = {"level_1": "Level 1", "level_2": "Level 2", "level_3": "Level 3", "level_4": "Level 4",
                  "mean": "Mean", "ms_per_step": "ms/step", "episodes_per_level": "episodes/level", "seen": "Seen",
                  "unseen_table": "Unseen table", "changing_light": "Changing light",
@@ -341,7 +343,8 @@ def paired_frame(table: Mapping) -> pd.DataFrame:
     keeps one such split per variation: then one row per (baseline, variation). Empty when the table has no such
     entry (no PIVOT-R, or runs from before results.json kept their outcomes)."""
     def row(m: str, p: Mapping) -> dict:
-        return {"episodes": p["episodes"], "PIVOT-R only": p["pivot_r_only"], "baseline only": p[f"{m}_only"],
+        other = p["other_only"] if "other_only" in p else p[f"{m}_only"]  # the record's rows / a pipeline table
+        return {"episodes": p["episodes"], "PIVOT-R only": p["pivot_r_only"], "baseline only": other,
                 "p (paired)": p["p_value"]}
 
     rows = {}
@@ -356,169 +359,28 @@ def paired_frame(table: Mapping) -> pd.DataFrame:
     return frame
 
 
-# What each committed ablation (data/results/ablation_<name>.json) was compared with when it was measured: the run
-# it changes one thing of (README, docs/lab_notebook.md). The files themselves record as their "main run" the main
-# run of the day they were made, which for most of them is the run now called `paper-inputs`, not what they were
-# compared with. "main run": today's main run (main_table.json). None: not an ablation row of its own.
-ABLATION_REFERENCES: dict[str, str | None] = {
-    "next-frame": "main run",
-    "paper-inputs": "main run",
-    # the screen: a SimCLIP pretrained 700 steps and 1,500 training steps, against its own control
-    **dict.fromkeys(("s700-paper", "s700-objects", "s700-both"), "s700-control"),
-    "perceived-wpos": "perceived-r4",                 # trained on the fourth set of files
-    "perceived-actprompt": "perceived-rebuilt",       # trained on the rebuilt files
-    "perceived-la4": "perceived-rebuilt",
-    "perceived-noscene": "perceived",                 # the same files as `perceived`
-    # made before the cpu preset took the perceived target and the lag: against the run on the paper's inputs
-    **dict.fromkeys(("perceived", "privileged", "label_sigma", "more_demos", "noise03", "drift02", "kpstate",
-                     "kponly", "hist1", "long"), "paper-inputs"),
-    # repeats of `perceived` (repeat_frame shows them), the screen's control, and the main run itself
-    **dict.fromkeys(("perceived-rebuilt", "perceived-s0", "perceived-s1", "perceived-r4", "s700-control",
-                     "perceived-lag10"), None),
-}
-MAIN_RUN = "main run"
-
-
-def committed_evaluation(run: str | None, model: str, parser: str = "oracle", variation: str = "seen",
-                         preset: str = "cpu", eval_dir=None) -> dict | None:
-    """The results.json of one committed evaluation: `data/results/eval/<preset>[-<run>]/<model>-<parser>/
-    <variation>/` (run None or "main run": the folder of the main run the ablations were measured against, which
-    moved to `<preset>-shared-target` when the preset took the paper's condition), or None when it is not there."""
-    if eval_dir is None:
-        from pivot_r.core.config import RESULTS_DIR
-
-        eval_dir = RESULTS_DIR / "eval"
-    folder = f"{preset}-shared-target" if run in (None, MAIN_RUN) else f"{preset}-{run}"
-    path = Path(eval_dir) / folder / f"{model}-{parser}" / variation / "results.json"
-    return json.loads(path.read_text()) if path.is_file() else None
-
-
-def ablation_frame(tables: Mapping[str, Mapping], references: Mapping[str, str | None] | None = None,
-                   main: Mapping | None = None, eval_dir=None) -> pd.DataFrame:
-    """data/results/ablation_*.json by name: one row per (compared with, ablation, model) with the variant's
-    success per level and mean, the mean of the run it is compared with, the change and, where both runs keep
-    their episodes' outcomes, how many episodes only the variant solved, only the reference, and the exact
-    McNemar p-value of that split on the same episodes (NaN and <NA> where the outcomes are not kept: no paired
-    test was possible, and none is shown).
-
-    `references`: ablation name -> the name of the run it was compared with (another key of `tables`, or
-    "main run" for `main`, main_table.json), or None to leave the ablation out (`ABLATION_REFERENCES` has the
-    committed ones). An ablation not named there is compared with the reference its file records ("main_run",
-    or "one_hot" for the soft-target ablation), shown as "as recorded". `eval_dir` (data/results/eval) is where
-    the outcomes are read from (`committed_evaluation`); without it, only the paired test a file records
-    against its own reference is shown."""
-    references = references or {}
-    rows = {}
-    for name, table in tables.items():
-        ref_name = references.get(name, "as recorded")
-        if ref_name is None:
-            continue
-        if ref_name == "as recorded":
-            reference = table.get("main_run") or table.get("one_hot") or {}
-        elif ref_name == MAIN_RUN:
-            reference = (main or {}).get("models") or {}
-        else:
-            reference = (tables.get(ref_name) or {}).get("models") or {}
-        recorded = (table.get("paired_with_main_run") or {}) if ref_name in ("as recorded", MAIN_RUN) else {}
-        preset, parser = table.get("preset", "cpu"), table.get("parser", "oracle")
-        for m, row in table["models"].items():
-            main_mean = reference.get(m, {}).get("mean", np.nan)
-            pair = recorded.get(m)
-            if eval_dir is not None and ref_name != "as recorded":
-                a = committed_evaluation(name, m, parser, preset=preset, eval_dir=eval_dir)
-                b = committed_evaluation(ref_name, m, parser, preset=preset, eval_dir=eval_dir)
-                if a and b and a.get("outcomes") and b.get("outcomes"):
-                    from pivot_r.core.paired import paired
-
-                    pair = paired(a, b, "variant", "main_run")
-            rows[(ref_name, name, label(m))] = {
-                **{c: row.get(c, np.nan) for c in (*LEVEL_COLUMNS, "mean")},
-                "compared-with mean": main_mean, "change": row["mean"] - main_mean,
-                "variant only": pair["variant_only"] if pair else pd.NA,
-                "reference only": pair["main_run_only"] if pair else pd.NA,
-                "p (paired)": pair["p_value"] if pair else np.nan}
+def seed_frame(table: Mapping) -> pd.DataFrame:
+    """The table of record's rows trained on several seeds: each seed's mean success, their mean and the 95 %
+    interval over seeds (`pivot_r.evaluation.record`)."""
+    rows = {label(m): {**{f"seed {k}": v for k, v in enumerate(row["seed_means"])}, "mean of seeds":
+                       float(np.mean(row["seed_means"])), "ci95 low": row["ci95"][0], "ci95 high": row["ci95"][1]}
+            for m, row in (table.get("models") or {}).items() if row.get("seed_means")}
     if not rows:
-        raise ValueError("no ablation tables given")
-    # the groups in the order `references` names them, the ablations in its order, the rest as given
-    groups = list(dict.fromkeys([r for r in references.values() if r is not None] + [k[0] for k in rows]))
-    order = list(references) + [n for n in tables if n not in references]
-    rows = dict(sorted(rows.items(), key=lambda kv: (groups.index(kv[0][0]), order.index(kv[0][1]))))
-    frame = pd.DataFrame.from_dict(rows, orient="index")
-    numbers = [c for c in frame.columns if c not in ("variant only", "reference only")]
-    frame[numbers] = frame[numbers].astype(float)
-    frame[["variant only", "reference only"]] = frame[["variant only", "reference only"]].astype("Int64")
-    frame.index.names = ["compared with", "ablation", "model"]
-    return frame.rename(columns=COLUMN_TITLES)
+        raise ValueError("no row of the table was trained on several seeds")
+    return pd.DataFrame.from_dict(rows, orient="index")
 
 
-def parser_comparison(runs: Sequence[str], model: str = "pivot_r", parser: str = "grounded",
-                      eval_dir=None) -> pd.DataFrame:
-    """The same checkpoints evaluated with the privileged `oracle` parser and with `parser` (committed under
-    data/results/eval/cpu[-<run>]/<model>-<parser>/seen/), one row per run that has both: each mean success, the
-    change, and where both results keep their outcomes the episodes only one of the two solved and the exact
-    McNemar p-value (NaN and <NA> otherwise); then how many steps the parser gave no usable answer (the previous
-    primitive was kept) and its median milliseconds per call."""
-    from pivot_r.core.paired import paired
-
-    rows = {}
-    for run in runs:
-        a = committed_evaluation(run, model, parser, eval_dir=eval_dir)
-        b = committed_evaluation(run, model, "oracle", eval_dir=eval_dir)
-        if not (a and b):
-            continue
-        pair = paired(a, b, "parser", "oracle") if a.get("outcomes") and b.get("outcomes") else None
-        rows[run] = {"oracle mean": b["success"]["mean"], f"{parser} mean": a["success"]["mean"],
-                     "change": a["success"]["mean"] - b["success"]["mean"],
-                     f"{parser} only": pair["parser_only"] if pair else pd.NA,
-                     "oracle only": pair["oracle_only"] if pair else pd.NA,
-                     "p (paired)": pair["p_value"] if pair else np.nan,
-                     "steps without a usable answer": a.get("parser_failures"), "steps": a.get("steps"),
-                     f"{parser} ms p50": a["ms_per_step"]["parser"]["p50"]}
-    frame = pd.DataFrame.from_dict(rows, orient="index")
-    if len(frame):
-        for c in (f"{parser} only", "oracle only", "steps without a usable answer", "steps"):
-            frame[c] = frame[c].astype("Int64")
-    frame.index.name = f"{label(model)} checkpoint"
-    return frame
-
-
-def sensitivity_frame(results: Mapping[str, Mapping],
-                      conditions: Sequence[str] = ("real", "waypoint_true", "waypoint_current"),
-                      channel: str = "all") -> pd.DataFrame:
-    """sensitivity_*.json (`python -m pivot_r.experiments.sensitivity`) by name -> one row per name: the
-    teacher-forced mean action error (`channel`: xyz, rotation, gripper or all) under each condition (real inputs;
-    the true waypoint, or the current frame, in place of the predicted one). A model that predicts no waypoint has
-    NaN there."""
-    if not results:
-        raise ValueError("no sensitivity results given")
-    rows = {name: {c: (r["conditions"].get(c) or {}).get(channel, np.nan) for c in conditions}
-            for name, r in results.items()}
-    return pd.DataFrame.from_dict(rows, orient="index").astype(float)
-
-
-def repeat_frame(tables: Mapping[str, Mapping]) -> pd.DataFrame:
-    """Repeats of one run (other training seeds, rebuilt files) by name -> one row per model: its mean success in
-    each repeat, the number of repeats, their average, lowest and highest. A model absent from a repeat is NaN
-    there and not counted. The spread is what one training run alone cannot show."""
-    if not tables:
-        raise ValueError("no repeats given")
-    means = pd.DataFrame({name: {label(m): row["mean"] for m, row in table["models"].items()}
-                          for name, table in tables.items()}).astype(float)
-    return means.assign(runs=means.count(axis=1), average=means.mean(axis=1), lowest=means.min(axis=1),
-                        highest=means.max(axis=1))
-
-
-def repeat_dots(frame: pd.DataFrame, size: tuple[float, float] = (7.0, 2.6)):
-    """`repeat_frame`'s table drawn: a dot per repeat and a bar from the lowest to the highest, per model."""
-    repeats = [c for c in frame.columns if c not in ("runs", "average", "lowest", "highest")]
+def seed_dots(frame: pd.DataFrame, size: tuple[float, float] = (7.0, 2.2)):
+    """`seed_frame` drawn: a dot per training seed, the 95 % interval over seeds as a bar, | the mean of seeds."""
+    seeds = [c for c in frame.columns if c.startswith("seed ")]
     fig, ax = plt.subplots(figsize=size)
     for y, model in enumerate(frame.index):
         row, c = frame.loc[model], color(model_key(model), y)
-        ax.plot([row["lowest"], row["highest"]], [y, y], color=c, lw=6, alpha=0.3)
-        ax.plot(row[repeats], [y] * len(repeats), "o", color=c)
-        ax.plot(row["average"], y, "|", color="black", ms=14)
+        ax.plot([row["ci95 low"], row["ci95 high"]], [y, y], color=c, lw=6, alpha=0.3)
+        ax.plot(row[seeds], [y] * len(seeds), "o", color=c)
+        ax.plot(row["mean of seeds"], y, "|", color="black", ms=14)
     ax.set_yticks(range(len(frame)), frame.index)
-    ax.set_xlabel("mean success over the 4 levels (%): a dot per training run, | their average")
+    ax.set_xlabel("mean success over the 4 levels (%): a dot per training seed, the bar its 95 % interval")
     ax.invert_yaxis()
     fig.tight_layout()
     return fig
@@ -787,5 +649,5 @@ __all__ = ["PAPER_MAIN", "PAPER_GENERALIZATION", "LEVEL_COLUMNS", "VARIATION_COL
            "read_metrics", "loss_curves", "pretrain_curves", "probe_table", "probe_bars", "attention_parameters",
            "module_sizes", "preset_sizes", "main_frame", "generalization_frame", "paper_frame", "beside",
            "success_bars", "timing_frame", "per_skill_frame", "stopped_at", "failure_table", "read_episodes",
-           "frame_strip", "distinct_steps", "replay_frames", "loss_summary", "pretrain_summary", "quiet_progress", "paired_frame", "ablation_frame",
-           "ABLATION_REFERENCES", "committed_evaluation", "parser_comparison", "sensitivity_frame", "approach_failures", "repeat_frame", "repeat_dots"]
+           "frame_strip", "distinct_steps", "replay_frames", "loss_summary", "pretrain_summary", "quiet_progress",
+           "paired_frame", "seed_frame", "seed_dots", "approach_failures"]

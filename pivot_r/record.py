@@ -82,7 +82,7 @@ def main(argv=None) -> int:
                    help="write main_table.json (and generalization.json) from the finished runs only")
     args = p.parse_args(argv)
     if args.tables:
-        from pivot_r.evaluation.record import record_table
+        from pivot_r.evaluation.record import markdown, record_table
         from pivot_r.pipeline import RunConfig, generalization
 
         rows = row_runs()
@@ -91,7 +91,9 @@ def main(argv=None) -> int:
             print(f"[record] not finished: {len(missing)} run(s), first {missing[0]}", file=sys.stderr)
             return 1
         command = recorded_command("pivot_r.record", argv)
-        print(f"[record] -> {write_json(RESULTS_DIR / 'main_table.json', record_table(rows, 'cpu', command))}")
+        table = record_table(rows, "cpu", command)
+        print(f"[record] -> {write_json(RESULTS_DIR / 'main_table.json', table)}")
+        print(markdown(table))
         seed0 = RunConfig(preset="cpu", seed_set="test")  # the main run (seed 0) under every variation
         if all((seed0.eval_dir(m, v) / "results.json").is_file() for m in seed0.models for v in seed0.variations):
             print(f"[record] -> {write_json(RESULTS_DIR / 'generalization.json', generalization(seed0, command))}")

@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pivot_r.evaluation.record import ci95, record_table
+from pivot_r.evaluation.record import ci95, markdown, record_table
 
 KEYS = [f"{lv}/pick/{k}" for lv in (1, 2, 3, 4) for k in range(10)]
 
@@ -36,6 +36,10 @@ def test_rows_pool_their_seeds_and_give_an_interval_over_them():
     # a row of one seed is paired with PIVOT-R's first seed: 20 episodes only PIVOT-R solved there
     assert table["paired_with_pivot_r"]["rt1"] == {"episodes": 40, "seed_pairs": 1, "pivot_r_only": 20,
                                                    "other_only": 0, "p_value": pytest.approx(1.9e-06, rel=0.01)}
+    lines = markdown(table).splitlines()
+    assert len(lines) == 2 + 3 and lines[0].startswith("| row | parser | privileged | L1 | L2 | L3 | L4 | mean |")
+    assert lines[2].startswith("| pivot_r | oracle | yes | 60.0 | ") and "| 3 (50.0, 25.0, 50.0) | " in lines[2]
+    assert lines[3].startswith("| rt1 | oracle | **no** |") and lines[3].endswith("| 1 |  | 20 / 0, p = 1.9e-06 |")
 
 
 def test_only_test_runs_known_rows_and_matching_seeds_make_the_record():

@@ -107,4 +107,29 @@ def record_table(rows: Mapping[str, Sequence[object]], preset: str, command: str
     return table
 
 
-__all__ = ["ROWS", "ci95", "pooled_row", "paired_pooled", "record_table"]
+def _p(p: float) -> str:
+    return f"{p:.2g}" if p >= 1e-3 else f"{p:.1e}"
+
+
+def markdown(table: Mapping) -> str:
+    """The table of record as a markdown table (what README and docs/results.md show): a row per model and
+    condition, its parser and privilege, success per level and mean over pooled episodes, the seeds' means and
+    interval, and the paired test against PIVOT-R."""
+    models, pairs = table["models"], table.get("paired_with_pivot_r", {})
+    levels = [k for k in next(iter(models.values())) if k.startswith("level_")]
+    head = ["row", "parser", "privileged", *(f"L{k.split('_')[1]}" for k in levels), "mean", "seeds (means)",
+            "95 % CI", "PIVOT-R only / row only, p"]
+    out = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for name, row in models.items():
+        seeds = (f"{row['seeds']} ({', '.join(f'{m:.1f}' for m in row['seed_means'])})" if row.get("seed_means")
+                 else str(row["seeds"]))
+        ci = f"{row['ci95'][0]:.1f} to {row['ci95'][1]:.1f}" if row.get("ci95") else ""
+        pair = pairs.get(name)
+        test = f"{pair['pivot_r_only']} / {pair['other_only']}, p = {_p(pair['p_value'])}" if pair else ""
+        out.append("| " + " | ".join([name, row["parser"], "yes" if row["privileged"] else "**no**",
+                                      *(f"{row[k]:.1f}" for k in levels), f"**{row['mean']:.1f}**", seeds, ci,
+                                      test]) + " |")
+    return "\n".join(out)
+
+
+__all__ = ["ROWS", "ci95", "pooled_row", "paired_pooled", "record_table", "markdown"]

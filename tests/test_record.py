@@ -14,7 +14,8 @@ def run(solved: set[int], parser="oracle", seed_set="test", privileged=True, com
     per_level = {f"level_{lv}": 100 * float(np.mean(success[10 * (lv - 1):10 * lv])) for lv in (1, 2, 3, 4)}
     return {"levels": [1, 2, 3, 4], "episodes_per_level": 10, "seed_set": seed_set, "seed": 20_000,
             "variation": "seen", "parser": {"name": parser, "privileged": parser == "oracle"},
-            "policy": {"privileged": False}, "privileged": privileged, "inputs": [], "command": command,
+            "policy": {"privileged": False}, "privileged": privileged, "command": command,
+            "inputs": [{"name": "primitive", "source": parser, "privileged": privileged}] if privileged else [],
             "success": {**per_level, "mean": float(np.mean(list(per_level.values())))},
             "ms_per_step": {"policy": {"mean": 2.0}}, "outcomes": {"key": KEYS, "success": success}}
 
@@ -39,7 +40,7 @@ def test_rows_pool_their_seeds_and_give_an_interval_over_them():
     lines = markdown(table).splitlines()
     assert len(lines) == 2 + 3 and lines[0].startswith("| row | parser | privileged | L1 | L2 | L3 | L4 | mean |")
     assert lines[2].startswith("| pivot_r | oracle | yes | 60.0 | ") and "| 3 (50.0, 25.0, 50.0) | " in lines[2]
-    assert lines[3].startswith("| rt1 | oracle | **no** |") and lines[3].endswith("| 1 |  | 20 / 0, p = 1.9e-06 |")
+    assert lines[3].startswith("| rt1 | (reads none) | **no** |") and lines[3].endswith("| 1 |  | 20 / 0, p = 1.9e-06 |")
 
 
 def test_only_test_runs_known_rows_and_matching_seeds_make_the_record():

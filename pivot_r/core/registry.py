@@ -71,6 +71,7 @@ RESULTS: tuple[Result, ...] = (
     Result("eval/cpu/test/", "record", "the record's seed-0 evaluations on the test seeds", MAIN),
     *(Result(f"eval/cpu-s{k}/test/", "record", f"PIVOT-R and GR-1 trained with seed {k}, test seeds", MAIN)
       for k in (1, 2)),
+    Result("eval/cpu-paper-inputs/test/", "record", "control: PIVOT-R without the perceived target, test seeds", MAIN),
     Result("ahe.json", "ablation", "PIVOT-R with the perceived parser under AHE against sync, dev seeds", DEV),
     Result("eval/cpu-ahe/", "ablation", "its AHE evaluation", "ahe.json"),
     *(Result(path, "diagnostic", what) for path, what in _MEASUREMENTS.items()),

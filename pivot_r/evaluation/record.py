@@ -126,7 +126,9 @@ def markdown(table: Mapping) -> str:
         ci = f"{row['ci95'][0]:.1f} to {row['ci95'][1]:.1f}" if row.get("ci95") else ""
         pair = pairs.get(name)
         test = f"{pair['pivot_r_only']} / {pair['other_only']}, p = {_p(pair['p_value'])}" if pair else ""
-        out.append("| " + " | ".join([name, row["parser"], "yes" if row["privileged"] else "**no**",
+        reads = any(i["name"] == "primitive" for i in row.get("inputs") or [])  # the baselines run one, read none
+        out.append("| " + " | ".join([name, row["parser"] if reads else "(reads none)",
+                                      "yes" if row["privileged"] else "**no**",
                                       *(f"{row[k]:.1f}" for k in levels), f"**{row['mean']:.1f}**", seeds, ci,
                                       test]) + " |")
     return "\n".join(out)

@@ -62,9 +62,10 @@ _MEASUREMENTS = {
 }
 
 RESULTS: tuple[Result, ...] = (
-    Result(MAIN, "superseded", "the cpu preset until 2026-12-24: the four models, every one reading the parser's "
-           "choice of target (privileged), dev seeds"),
-    Result("generalization.json", "superseded", "that run on levels 2-4 under each variation", MAIN),
+    Result(MAIN, "record", "the table of record: the cpu preset in the paper's condition on the test seeds, PIVOT-R "
+           "and GR-1 over training seeds 0-2, the perceived parser's row and two controls"),
+    Result("generalization.json", "superseded", "the previous main run (every model reading the parser's choice of "
+           "target, dev seeds) on levels 2-4 under each variation, until the record's generalisation runs replace it"),
     Result(DEV, "screen", "the cpu preset in the paper's condition (only PIVOT-R reads the parser's primitive and "
            "target), 5,000 steps: the four models, oracle parser, dev seeds"),
     Result("eval/cpu/", "screen", "its evaluations, and PIVOT-R with the perceived parser (nothing privileged)", DEV),
@@ -72,6 +73,8 @@ RESULTS: tuple[Result, ...] = (
     *(Result(f"eval/cpu-s{k}/test/", "record", f"PIVOT-R and GR-1 trained with seed {k}, test seeds", MAIN)
       for k in (1, 2)),
     Result("eval/cpu-paper-inputs/test/", "record", "control: PIVOT-R without the perceived target, test seeds", MAIN),
+    Result("eval/cpu-object-tokens/test/", "record", "control: GR-1 with every perceived object as a token, test seeds",
+           MAIN),
     Result("ahe.json", "ablation", "PIVOT-R with the perceived parser under AHE against sync, dev seeds", DEV),
     Result("eval/cpu-ahe/", "ablation", "its AHE evaluation", "ahe.json"),
     *(Result(path, "diagnostic", what) for path, what in _MEASUREMENTS.items()),

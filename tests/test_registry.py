@@ -66,12 +66,19 @@ def _parsed(command, monkeypatch):
     raise AssertionError(f"{command}: main() returned without parsing its arguments")
 
 
+def _under_results(path: Path) -> Path:
+    """`path` in this checkout's data/results/: a command recorded in another checkout names its own absolute path."""
+    parts = path.parts
+    tail = next((parts[k + 2:] for k in range(len(parts) - 1) if parts[k:k + 2] == ("data", "results")), None)
+    if tail is None:
+        raise AssertionError(f"{path} is not under data/results/")
+    return registry.results_dir().resolve().joinpath(*tail)
+
+
 @pytest.mark.parametrize("result", [r for r in registry.RESULTS if r.kind != "superseded"], ids=lambda r: r.path)
 def test_every_recorded_command_parses_and_writes_its_own_file(result, monkeypatch, capsys):
     """A committed command must still run with the current code (its arguments parse) and write where the result
     is: a `--out` inside the result, or the pipeline's tables naming it."""
-    from pivot_r.core.config import ROOT
-
     commands = registry.commands(result)
     if not commands:
         pytest.skip(f"{result.path} records no command")
@@ -85,7 +92,6 @@ def test_every_recorded_command_parses_and_writes_its_own_file(result, monkeypat
             tables = [line for line in capsys.readouterr().out.splitlines() if line.startswith("[pipeline] tables:")]
             assert tables and str(own) in tables[0], (command, tables)
         elif getattr(ns, "out", None):
-            out = Path(ns.out)
-            out = (out if out.is_absolute() else ROOT / out).resolve()
+            out = _under_results(Path(ns.out))
             companion = own.parent == out.parent and own.stem.startswith(out.stem + "_")  # encoder_probe's _details
             assert out == own or own in out.parents or companion, (command, out)

@@ -44,26 +44,23 @@ class _Parsed(Exception):
         self.namespace = namespace
 
 
-def _parsed(command, monkeypatch):
-    """The argparse namespace `command` gets from the current code, without running it."""
-    words = shlex.split(command)
-    assert words[:2] == ["python", "-m"], command
-    module = importlib.import_module(words[2])
+def _parsed(words, monkeypatch):
+    """The argparse namespace `python -m <words>` gets from the current code, without running it."""
+    module = importlib.import_module(words[0])
     if hasattr(module, "__path__"):  # a package run with -m: its __main__
-        module = importlib.import_module(words[2] + ".__main__")
+        module = importlib.import_module(words[0] + ".__main__")
     original = argparse.ArgumentParser.parse_args
 
     def parse_only(self, args=None, namespace=None):
         raise _Parsed(original(self, args, namespace))
 
-    monkeypatch.setattr(argparse.ArgumentParser, "parse_args", parse_only)
-    try:
-        module.main(words[3:])
-    except _Parsed as parsed:
-        return words[2], parsed.namespace
-    finally:
-        monkeypatch.setattr(argparse.ArgumentParser, "parse_args", original)
-    raise AssertionError(f"{command}: main() returned without parsing its arguments")
+    with monkeypatch.context() as patch:
+        patch.setattr(argparse.ArgumentParser, "parse_args", parse_only)
+        try:
+            module.main(words[1:])
+        except _Parsed as parsed:
+            return parsed.namespace
+    raise AssertionError(f"{shlex.join(words)}: main() returned without parsing its arguments")
 
 
 def _under_results(path: Path) -> Path:
@@ -84,14 +81,17 @@ def test_every_recorded_command_parses_and_writes_its_own_file(result, monkeypat
         pytest.skip(f"{result.path} records no command")
     own = (registry.results_dir() / result.path).resolve()
     for command in commands:
-        module, ns = _parsed(command, monkeypatch)
-        if module == "pivot_r.pipeline":
+        words = shlex.split(command)
+        assert words[:2] == ["python", "-m"], command
+        if words[2] == "pivot_r.pipeline":  # its dry run parses the command and names the tables it writes
             from pivot_r import pipeline
 
-            assert pipeline.main([*shlex.split(command)[3:], "--dry-run"]) == 0
+            assert pipeline.main([*words[3:], "--dry-run"]) == 0
             tables = [line for line in capsys.readouterr().out.splitlines() if line.startswith("[pipeline] tables:")]
             assert tables and str(own) in tables[0], (command, tables)
-        elif getattr(ns, "out", None):
+            continue
+        ns = _parsed(words[2:], monkeypatch)
+        if getattr(ns, "out", None):
             out = _under_results(Path(ns.out))
             companion = own.parent == out.parent and own.stem.startswith(out.stem + "_")  # encoder_probe's _details
             assert out == own or own in out.parents or companion, (command, out)

@@ -12,9 +12,10 @@ from pathlib import Path
 
 import numpy as np
 
+from pivot_r.core import config
+from pivot_r.core.command import recorded_command
 from pivot_r.core.io import write_json
 from pivot_r.core.outputs import ArgumentParser, check_output_file
-from pivot_r.core import config
 from pivot_r.core.provenance import cpu_description
 
 
@@ -89,8 +90,6 @@ def main(argv=None) -> int:
     print(f"demos/min, 2 workers                            : {two['demos_per_minute']:8.1f}   (x{result['worker_speedup']})")
     print(f"mean demo length {one['mean_length']} steps; {result['machine']}")
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    from pivot_r.core.command import recorded_command
-
     command = recorded_command("pivot_r.bench", ["sim", *(sys.argv[1:] if argv is None else argv)])
     write_json(Path(args.out), {**result, "command": command}, indent=2)
     print(f"wrote {args.out}")

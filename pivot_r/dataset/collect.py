@@ -32,6 +32,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from pivot_r.core.command import recorded_command
 from pivot_r.core.io import write_json
 from pivot_r.core.outputs import ArgumentParser, OutputError, check_output_file, one_line
 from pivot_r.core.outputs import OutputLock as _OutputLock
@@ -419,8 +420,6 @@ def main(argv=None) -> int:
         raise
     if args.summary_json:
         Path(args.summary_json).parent.mkdir(parents=True, exist_ok=True)
-        from pivot_r.core.command import recorded_command
-
         write_json(Path(args.summary_json), {**summary, "command": recorded_command("pivot_r.collect", argv)}, indent=2)
     if not summary["written"]:
         print(f"collect: every one of the {summary['attempted']} episode(s) failed: nothing was written to "

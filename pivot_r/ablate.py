@@ -4,7 +4,8 @@
     python -m pivot_r.ablate --set modules     no_primitive, pixel_decoder, large_action, ahe
     python -m pivot_r.ablate --set parsers     grounded, perceived (oracle is the reference)
     python -m pivot_r.ablate --set conditions  pac+rsc and next on the paper's inputs (no perceived target)
-    python -m pivot_r.ablate --set all         all of the above (smollm is a set of its own: see below)
+    python -m pivot_r.ablate --set pausing     rsc on demos of an expert that pauses at each goal (below)
+    python -m pivot_r.ablate --set all         all of the above but pausing and smollm (sets of their own: below)
     python -m pivot_r.ablate --dry-run         the commands, in order; run nothing
     python -m pivot_r.ablate --tables          data/results/ablations.json from the finished variants
 
@@ -15,6 +16,11 @@ a variant is compared with what it differs from by one thing. A variant that cha
 (a parser, the executor) evaluates the reference's checkpoint. Each step is a `python -m pivot_r.pipeline` or
 `python -m pivot_r.evaluate` run, which resumes: run the same command again after a stop, and a finished variant
 is neither retrained nor re-evaluated.
+
+`--set pausing` is `rsc` once more on demos from an expert that holds still for half a second after every primitive
+(collect --expert-pause 0.5), so that every primitive has a robot-state-change frame: it tells a loss of `rsc` that
+comes from our expert's sparse rests apart from the paper's reason. It collects a dataset of its own and builds its
+feature cache (about 30 min on two cores before it trains), so it is a set of its own as well.
 
 `--set smollm` evaluates the reference with the SmolLM2 parser. Its parser call took 7.8 s (p50) on this 2-core CPU
 (data/results/parsing.json), and the sync executor calls it at every step: 200 episodes of about 100 steps are days
@@ -50,6 +56,7 @@ class Variant:
     executor: str = "sync"
     reference: str = REFERENCE       # the row it is paired with
     paper_delta: float | None = None  # the paper's change of mean from its PIVOT-R (its ablation table)
+    own_data: bool = False           # `train` changes the demos: the run collects data/miniwave-<run>.hdf5
 
     @property
     def run(self) -> str:
@@ -59,9 +66,9 @@ class Variant:
 
 VARIANTS = (
     Variant("pac+rsc", "waypoints", "PIVOT-R: the primitive-completion and robot-state-change frames"),
+    Variant("next", "waypoints", "the next frame", ("--waypoints", "next"), paper_delta=-29.7),
     Variant("pac", "waypoints", "primitive-completion frames only", ("--waypoints", "pac"), paper_delta=-5.09),
     Variant("rsc", "waypoints", "robot-state-change frames only", ("--waypoints", "rsc"), paper_delta=-30.54),
-    Variant("next", "waypoints", "the next frame", ("--waypoints", "next"), paper_delta=-29.7),
     Variant("interval", "waypoints", "the frame five steps ahead", ("--waypoints", "interval"), paper_delta=-25.7),
     Variant("final", "waypoints", "the demo's final frame", ("--waypoints", "final"), paper_delta=-12.8),
     Variant("no_primitive", "modules", "P_t without the primitive (and so without the perceived target it names)",
@@ -79,15 +86,18 @@ VARIANTS = (
             ("--set", "perceived_target=false")),
     Variant("next_paper_inputs", "conditions", "next on the paper's inputs: no perceived target",
             ("--waypoints", "next", "--set", "perceived_target=false"), reference="paper_inputs", paper_delta=-29.7),
+    Variant("rsc_pause", "pausing", "rsc frames only, on demos of an expert that pauses after every primitive",
+            ("--expert-pause", "0.5", "--waypoints", "rsc"), reference="rsc", own_data=True),
     Variant("smollm", "smollm", "the SmolLM2-135M parser", None, parser="smollm", paper_delta=None),
 )
 BY_NAME = {v.name: v for v in VARIANTS}
-SETS = ("waypoints", "modules", "parsers", "conditions", "smollm", "all")
+SETS = ("waypoints", "modules", "parsers", "conditions", "pausing", "smollm", "all")
+APART = ("pausing", "smollm")  # sets that `all` leaves out (module docstring)
 
 
 def chosen(which: str) -> list[Variant]:
     """The variants of a set, the reference first (every other row is paired with it)."""
-    rows = [v for v in VARIANTS if (v.group != "smollm" if which == "all" else v.group == which)]
+    rows = [v for v in VARIANTS if (v.group not in APART if which == "all" else v.group == which)]
     needs = {BY_NAME[REFERENCE]} | {BY_NAME[v.reference] for v in rows}
     return [v for v in VARIANTS if v in needs or v in rows]
 
@@ -105,10 +115,11 @@ def commands(v: Variant, python: str = sys.executable) -> list[list[str]]:
     from pivot_r.pipeline import RunConfig
 
     if v.train is not None:
-        dataset = str(DATA_DIR / "miniwave.hdf5")  # every variant trains on the record's data
+        # every variant trains on the record's data, but one that changes the demos
+        dataset = [] if v.own_data else ["--dataset", str(DATA_DIR / "miniwave.hdf5")]
         return [[python, "-m", "pivot_r.pipeline", "--preset", "cpu", "--seed-set", "dev", "--name", v.run,
-                 "--dataset", dataset, "--models", "pivot_r", "--variations", "seen", "--set", f"steps={BUDGET_STEPS}",
-                 *v.train, "--stages", "train", "evaluate"]]
+                 *dataset, "--models", "pivot_r", "--variations", "seen", "--set", f"steps={BUDGET_STEPS}",
+                 *v.train, "--stages", *(["collect"] if v.own_data else []), "train", "evaluate"]]
     run = RunConfig(preset="cpu", name=v.run, seed_set="dev")  # the pipeline's episodes, seeds and workers
     return [[python, "-m", "pivot_r.evaluate", "--ckpt", str(run.ckpt("pivot_r")), "--levels", "1", "2", "3", "4",
              "--episodes", str(run.eval_episodes), "--parser", v.parser, "--executor", v.executor, "--seed",

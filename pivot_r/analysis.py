@@ -14,11 +14,19 @@ primitive). The paper draws the same two curves (its feature-distance figure); h
 
 M_t follows the checkpoint's own waypoint policy (pac+rsc for PIVOT-R, next for the `next` variant), as it was
 trained to predict. The expert demos' M_t are the dataset's labels, from the simulator's progress when the demos were
-collected: training labels, not an input at test time. (Policy rollouts, whose M_t would have to be labelled after
-the fact, are not measured yet.)
+collected: training labels, not an input at test time.
+
+Along the policy's own rollouts (`policy_distances`, `--rollouts N`) there are no labels, so M_t is labelled after
+the episode, by the same rule (`waypoints.label`) applied to the rollout's states and to the primitive the
+simulator's progress tracker said was in progress at each step. That tracker is privileged, and so is the oracle
+parser that drives the rollout: both serve the measurement, and neither is a claim about a deployable policy.
+In a failed rollout the steps after the last completed primitive have the episode's last frame as their M_t.
+
+    python -m pivot_r.analysis --ckpt data/checkpoints/cpu/pivot_r/last.pt --rollouts 10 --out ...
 """
 from __future__ import annotations
 
+import json
 import math
 import time
 from pathlib import Path
@@ -84,6 +92,65 @@ def expert_distances(ckpt: str | Path, dataset: str | Path | None = None, demos:
     return pd.DataFrame(rows)
 
 
+def policy_distances(ckpt: str | Path, levels=(1, 2, 3, 4), episodes: int = 10, seed: int | None = None,
+                     progress: bool = True) -> pd.DataFrame:
+    """D1 and D2 along `episodes` closed-loop rollouts per level (the `dev` seeds, the test phrasing), one row per
+    step with the columns of `expert_distances` and the episode's success. M_t is labelled after each episode
+    from its states and the simulator's progress (privileged: see the module docstring)."""
+    import torch
+    from tqdm.auto import tqdm
+
+    from pivot_r.dataset.waypoints import label
+    from pivot_r.evaluation.checkpoints import checkpoint_policy
+    from pivot_r.evaluation.episodes import PHRASING, make_episode_jobs
+    from pivot_r.evaluation.policy import PolicyRunner
+    from pivot_r.models.base import frozen
+    from pivot_r.sim.env import MiniWaveEnv
+    from pivot_r.sim.seeds import DEV_SEED_BASE
+    from pivot_r.sim.skills import SKILLS
+
+    _, kwargs, _ = checkpoint_policy(ckpt)  # the image size and control rate of its training data
+    runner = PolicyRunner.from_checkpoint(ckpt)
+    if not runner.has_scene_module:
+        raise ValueError(f"{ckpt}: a {runner.info.get('model')} checkpoint predicts no waypoint (D2 needs PIVOT-R)")
+    cfg, policy = runner.model.cfg, runner.info.get("waypoints") or "pac+rsc"
+    env = MiniWaveEnv(image_size=kwargs["image_size"], control_hz=kwargs["control_hz"], phrasing=PHRASING)
+    jobs = make_episode_jobs(levels, SKILLS, episodes, DEV_SEED_BASE if seed is None else seed)
+    rows = []
+    try:
+        for job in tqdm(jobs, desc="policy rollouts", unit="episode", disable=not progress):
+            obs, info = env.reset(seed=job.seed, options={"level": job.level, "skill": job.skill,
+                                                          "phrasing": PHRASING})
+            runner.reset()
+            now, predicted, primitive, states, done = [], [], [], [obs["state"]], False
+            while not done:
+                text, instruction = info["primitive"].text, info["instruction"]
+                if runner.privileged:
+                    obs = {**obs, "target_offset": runner.target_offset(text)}
+                runner.observe(obs)
+                batch = runner.batch(instruction, text)
+                feature = runner.predict_waypoint(instruction, text, batch)
+                action = runner.predict_action(instruction, text, waypoint_feature=feature)
+                now.append(frozen(batch["obs_tokens"][:, -1], cfg)[0])
+                predicted.append(feature[0])
+                primitive.append(info["primitive_index"])
+                obs, _, terminated, truncated, info = env.step(action)
+                states.append(obs["state"])
+                done = terminated or truncated
+            runner.observe(obs)  # the last frame: a waypoint of every rollout
+            with torch.no_grad():
+                frames = torch.stack(now + [frozen(runner.history_now()[0][-1:], cfg)[0]]).numpy()
+            T = len(primitive)
+            m = label(policy, np.asarray(primitive), np.asarray(states), env.dt)
+            d1, d2 = rms(frames[:T], frames[m]), rms(torch.stack(predicted).numpy(), frames[m])
+            rows += [{"demo": job.key, "skill": job.skill, "level": job.level, "t": t, "T": T,
+                      "progress": t / max(T - 1, 1), "waypoint": int(m[t]), "D1": float(d1[t]), "D2": float(d2[t]),
+                      "success": bool(info["success"])} for t in range(T)]
+    finally:
+        env.close()
+    return pd.DataFrame(rows)
+
+
 def summarise(frame: pd.DataFrame) -> dict:
     """Means and variances of D1 and D2, overall and per skill, and how often the prediction is the closer."""
     def stats(g: pd.DataFrame) -> dict:
@@ -95,32 +162,53 @@ def summarise(frame: pd.DataFrame) -> dict:
     return {"all": stats(frame), "per_skill": {s: stats(g) for s, g in frame.groupby("skill")}}
 
 
+def read(path: str | Path) -> dict[str, pd.DataFrame]:
+    """A written analysis (`--out`) as frames: "expert demos", and "policy rollouts" when it was measured."""
+    doc = json.loads(Path(path).read_text())
+    out = {"expert demos": pd.DataFrame(doc["frames"])}
+    if "rollouts" in doc:
+        out["policy rollouts"] = pd.DataFrame(doc["rollouts"]["frames"])
+    return out
+
+
 def main(argv=None) -> int:
     p = ArgumentParser(prog="python -m pivot_r.analysis", description=__doc__.split("\n\n")[0])
     p.add_argument("--ckpt", required=True, help="a PIVOT-R training checkpoint (last.pt)")
     p.add_argument("--dataset", default=None, help="default: the dataset the checkpoint was trained on")
     p.add_argument("--demos", type=int, default=None, help="the first N validation demos (default: all)")
     p.add_argument("--stride", type=int, default=1, help="every N-th frame")
+    p.add_argument("--rollouts", type=int, default=0,
+                   help="also N closed-loop rollouts per level on the dev seeds (oracle parser: privileged)")
     p.add_argument("--out", required=True, help="a .json file: the summary and every frame's D1, D2 and progress")
     args = p.parse_args(argv)
-    if args.stride < 1 or (args.demos is not None and args.demos < 1):
-        p.error("--stride and --demos must be >= 1")
+    if args.stride < 1 or (args.demos is not None and args.demos < 1) or args.rollouts < 0:
+        p.error("--stride and --demos must be >= 1, --rollouts >= 0")
     if not Path(args.ckpt).is_file():
         p.error(f"--ckpt {args.ckpt}: no such file")
     t0 = time.perf_counter()
     try:
         frame = expert_distances(args.ckpt, args.dataset, args.demos, args.stride)
+        rollouts = policy_distances(args.ckpt, episodes=args.rollouts) if args.rollouts else None
     except ValueError as e:
         p.error(str(e))
     doc = {"command": recorded_command("pivot_r.analysis", argv), "ckpt": str(args.ckpt),
-           "runtime_s": round(time.perf_counter() - t0, 1), **summarise(frame),
-           "frames": {c: [round(v, 4) if isinstance(v, float) and math.isfinite(v) else v for v in frame[c].tolist()]
-                      for c in ("skill", "progress", "D1", "D2")}}
+           "runtime_s": round(time.perf_counter() - t0, 1), **summarise(frame), "frames": _columns(frame)}
+    if rollouts is not None:
+        doc["rollouts"] = {"episodes_per_level": args.rollouts, "seeds": "dev", "privileged": "oracle parser, labels",
+                           **summarise(rollouts), "frames": _columns(rollouts, ("success",))}
     write_json(args.out, doc)
-    s = doc["all"]
-    print(f"{s['frames']} frames: D1 {s['D1_mean']:.3f}, D2 {s['D2_mean']:.3f}; the prediction is closer on "
-          f"{100 * s['D2_below_D1']:.0f} % of frames -> {args.out}")
+    for name, s in (("expert demos", doc["all"]), ("policy rollouts", doc.get("rollouts", {}).get("all"))):
+        if s:
+            print(f"{name}: {s['frames']} frames, D1 {s['D1_mean']:.3f}, D2 {s['D2_mean']:.3f}; the prediction is "
+                  f"closer on {100 * s['D2_below_D1']:.0f} % of frames")
+    print(f"-> {args.out}")
     return 0
+
+
+def _columns(frame: pd.DataFrame, extra: tuple[str, ...] = ()) -> dict:
+    """The per-frame columns a plot needs, floats rounded."""
+    return {c: [round(v, 4) if isinstance(v, float) and math.isfinite(v) else v for v in frame[c].tolist()]
+            for c in ("skill", "progress", "D1", "D2", *extra)}
 
 
 if __name__ == "__main__":

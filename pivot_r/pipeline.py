@@ -58,6 +58,7 @@ class RunConfig:
     episodes_per_skill: dict[str, int] = field(default_factory=dict)
     noise: float = 0.0                # collect --noise: DART-style noise on the actions the expert executes
     noise_kind: str = "white"         # collect --noise-kind: white or drift (pivot_r.expert.demonstrator)
+    expert_pause: float = 0.0         # collect --expert-pause: seconds the expert holds still after each primitive
     encoder: str = "simclip"
     # train --set KEY=VALUE for every model, MODEL:KEY=VALUE for one (a variant's change of preset)
     model_overrides: tuple[str, ...] = ()
@@ -246,6 +247,7 @@ def commands(cfg: RunConfig, trained: Collection[str] = ()) -> dict[str, list[li
                                "--episodes-per-task", str(cfg.episodes_per_task),
                                *(["--episodes-per-skill", *per_skill] if per_skill else []),
                                *(["--noise", f"{cfg.noise:g}", "--noise-kind", cfg.noise_kind] if cfg.noise else []),
+                               *(["--expert-pause", f"{cfg.expert_pause:g}"] if cfg.expert_pause else []),
                                "--seed", "0",
                                "--workers", str(cfg.workers), "--image-size", "224", "--out", str(cfg.dataset)])
     from pivot_r.encoders.simclip import RELEASE
@@ -355,6 +357,9 @@ def main(argv=None) -> int:
     p.add_argument("--noise-kind", default=d.noise_kind, choices=["white", "drift"],
                    help="collect --noise-kind: white (every step, every motion axis) or drift (a slow x, y bias "
                         "while travelling to something)")
+    p.add_argument("--expert-pause", type=float, default=d.expert_pause, metavar="SECONDS",
+                   help="the expert holds still this long after each primitive while collecting (collect "
+                        "--expert-pause)")
     p.add_argument("--set", dest="model_overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="a preset field for every model's training (train --set), e.g. label_sigma=0.02; "
                         "MODEL:KEY=VALUE for one model's, e.g. gr1:perceived_target=false")
@@ -379,8 +384,10 @@ def main(argv=None) -> int:
     p.add_argument("--stages", nargs="+", default=list(STAGES), choices=STAGES)
     p.add_argument("--dry-run", action="store_true", help="print the commands, run nothing")
     args = p.parse_args(argv)
-    if min(args.eval_episodes, args.pretrain_steps, args.train_procs) < 1 or min(args.noise, args.train_seed) < 0:
-        p.error("--eval-episodes, --pretrain-steps and --train-procs must be >= 1, --noise and --train-seed >= 0")
+    if min(args.eval_episodes, args.pretrain_steps, args.train_procs) < 1 \
+            or min(args.noise, args.train_seed, args.expert_pause) < 0:
+        p.error("--eval-episodes, --pretrain-steps and --train-procs must be >= 1; --noise, --train-seed and "
+                "--expert-pause >= 0")
     if args.train_seed != d.train_seed and not args.name:
         p.error("another --train-seed is a variant of the main run: give it a --name (e.g. --name s1), so its "
                 "checkpoints do not resume the main run's")
@@ -390,13 +397,16 @@ def main(argv=None) -> int:
     if args.waypoints and not args.name:
         p.error("another --waypoints is a variant of the main run: give it a --name (e.g. --name next-frame), so "
                 "its checkpoints do not resume the main run's")
+    if args.expert_pause and not args.name:
+        p.error("--expert-pause changes the demos: give the run a --name, so that it collects "
+                "data/miniwave-<name>.hdf5 of its own")
     if "seen" not in args.variations:
         p.error("--variations must include seen: the main table, and the generalisation table's levels 2-4 of it")
     try:
         cfg = RunConfig(preset=args.preset, dataset=args.dataset and args.dataset.resolve(), parser=args.parser,
                         pretrain_steps=args.pretrain_steps, eval_episodes=args.eval_episodes,
                         models=tuple(args.models), train_procs=args.train_procs, noise=args.noise,
-                        noise_kind=args.noise_kind, train_seed=args.train_seed,
+                        noise_kind=args.noise_kind, expert_pause=args.expert_pause, train_seed=args.train_seed,
                         variations=tuple(v for v in VARIATION_NAMES if v in args.variations), name=args.name,
                         model_overrides=tuple(args.model_overrides), waypoints=args.waypoints or "",
                         encoder=args.encoder, seed_set=args.seed_set)

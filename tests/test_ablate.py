@@ -17,14 +17,20 @@ def test_every_variant_runs_at_one_budget_on_the_dev_seeds(capsys):
     assert not any("test" in line.split() for line in lines) and "--seed 10000" in next(
         line for line in lines if "--executor ahe" in line)
     named = [line.split(": ", 1)[0].removeprefix("[ablate] ") for line in lines]
-    assert named[0] == ablate.REFERENCE and "smollm" not in named
-    assert set(named) == {v.name for v in ablate.VARIANTS} - {"smollm"}
+    apart = {v.name for v in ablate.VARIANTS if v.group in ablate.APART}
+    assert named[0] == ablate.REFERENCE and apart == {"smollm", "rsc_pause"} and not apart & set(named)
+    assert set(named) == {v.name for v in ablate.VARIANTS} - apart
     # a variant that only changes how the policy runs evaluates the reference's checkpoint, and trains nothing
     for v in ablate.VARIANTS:
         if v.train is None:
             assert v.run == "ablate-ref" and "train" not in " ".join(ablate.commands(v)[0])
     assert ablate.chosen("parsers")[0].name == ablate.REFERENCE
     assert [v.name for v in ablate.chosen("conditions")] == ["pac+rsc", "paper_inputs", "next_paper_inputs"]
+    # the pausing expert's rsc collects demos of its own and is paired with rsc on the record's demos
+    assert [v.name for v in ablate.chosen("pausing")] == ["pac+rsc", "rsc", "rsc_pause"]
+    [pausing] = ablate.commands(ablate.BY_NAME["rsc_pause"])
+    assert "--dataset" not in pausing and pausing[pausing.index("--expert-pause") + 1] == "0.5"
+    assert pausing[pausing.index("--stages") + 1:] == ["collect", "train", "evaluate"]
 
 
 def test_the_table_pairs_each_finished_variant_with_its_reference(tmp_path, monkeypatch):

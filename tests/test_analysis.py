@@ -63,3 +63,22 @@ def test_the_curves_and_the_variance_table(pick_cache, tmp_path):
     table = vd.variance_table({"PIVOT-R": rows})
     assert table.loc[("PIVOT-R", "all"), "frames"] == len(rows)
     assert table.loc[("PIVOT-R", "pick"), "D1 var"] == pytest.approx(rows["D1"].var(ddof=0))
+
+
+def test_d1_and_d2_along_a_policy_rollout(pick_cache, tmp_path):
+    ckpt = trained(pick_cache, tmp_path)
+    out = tmp_path / "fd.json"
+    assert analysis.main(["--ckpt", str(ckpt), "--rollouts", "1", "--demos", "1", "--out", str(out)]) == 0
+    doc = json.loads(out.read_text())["rollouts"]
+    assert doc["episodes_per_level"] == 1 and doc["seeds"] == "dev" and "oracle" in doc["privileged"]
+    rows = analysis.policy_distances(ckpt, levels=(1,), episodes=1, progress=False)
+    T = int(rows["T"].iloc[0])
+    assert len(rows) == T and rows["t"].tolist() == list(range(T))  # one row per action of the episode
+    assert (rows["waypoint"] > rows["t"]).all() and (rows["waypoint"] <= T).all()
+    assert rows["waypoint"].iloc[-1] == T  # the last action aims at the episode's last frame
+    assert (rows["D1"] >= 0).all() and (rows["D2"] > 0).all() and rows["success"].dtype == bool
+    # the same seed, the same rollout: the measurement is reproducible
+    again = analysis.policy_distances(ckpt, levels=(1,), episodes=1, progress=False)
+    assert np.allclose(again["D2"], rows["D2"]) and again["waypoint"].tolist() == rows["waypoint"].tolist()
+    frames = analysis.read(out)
+    assert set(frames) == {"expert demos", "policy rollouts"} and len(frames["policy rollouts"]) == doc["all"]["frames"]

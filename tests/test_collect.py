@@ -116,6 +116,7 @@ def test_an_unwritable_folder_is_refused(tmp_path, capsys):
     ({"noise": -1.0}, "--noise"), ({"valid_fraction": 2.0}, "--valid-fraction"), ({"image_size": 4}, "--image-size"),
     ({"control_hz": 0.0}, "--control-hz"), ({"control_hz": float("inf")}, "--control-hz"),
     ({"phrasing": "val"}, "--phrasing"), ({"out": "somewhere.txt"}, "--out"), ({"noise_kind": "pink"}, "--noise-kind"),
+    ({"pause_s": -0.5}, "--expert-pause"),
 ])
 def test_collect_raises_value_error_for_the_same(tmp_path, kwargs, message):
     kw = dict(levels=[1], skills=["pick"], episodes=1, seed=0, out=tmp_path / "x.hdf5", progress=False)

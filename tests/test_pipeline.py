@@ -114,7 +114,11 @@ def test_a_named_variant_keeps_its_own_files_and_passes_its_change_to_collect(tm
     [collect] = pipeline.commands(drift)["collect"]
     assert collect[collect.index("--noise-kind") + 1] == "drift" and "noise_kind drift" in drift.describe()
     [collect] = pipeline.commands(pipeline.RunConfig(dataset=tmp_path / "new.hdf5"))["collect"]
-    assert "--noise" not in collect  # the main run collects without noise
+    assert "--noise" not in collect and "--expert-pause" not in collect  # the main run: clean, never pausing
+    [collect] = pipeline.commands(pipeline.RunConfig(dataset=tmp_path / "new.hdf5", expert_pause=0.5))["collect"]
+    assert collect[collect.index("--expert-pause") + 1] == "0.5"
+    with pytest.raises(SystemExit):
+        pipeline.main(["--dry-run", "--expert-pause", "0.5"])  # other demos need a run (and a dataset) of their own
     with pytest.raises(ValueError, match="run name"):
         pipeline.RunConfig(name="../main")
 

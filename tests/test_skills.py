@@ -192,3 +192,24 @@ def test_push_threshold(fast_env, skill):
     assert not skills.success(skill, m)
     m.target.pos = m.target.start + 0.11 * np.array(d)
     assert skills.success(skill, m)
+
+
+@pytest.mark.parametrize("skill", ["pick", "push_front"])
+def test_a_pausing_expert_rests_after_every_primitive(fast_env, skill):
+    """ExpertConfig.pause_s: the hand comes to rest at the end of each primitive (a robot-state-change frame), the
+    pause is labelled with the primitive it ends, and the task still succeeds."""
+    from pivot_r.dataset.waypoints import pac_frames, rsc_frames
+
+    options = {"skill": skill, "level": 1}
+    plain = record_demo(fast_env, seed=5, options=options)
+    paused = record_demo(fast_env, seed=5, options=options, cfg=ExpertConfig(pause_s=0.5))
+    assert plain.success and paused.success and paused.length > plain.length
+    dt = fast_env.unwrapped.dt
+    rests = rsc_frames(paused.state, dt)
+    for end in pac_frames(paused.primitive)[:-1]:  # every completion but the last (the episode ends on success)
+        before = paused.primitive[end - 5:end]
+        assert (before == paused.primitive[end - 1]).all()  # the pause is the primitive's own last steps
+        assert ((rests > end - 6) & (rests <= end)).any(), f"no rest before the completion frame {end}"
+    assert len(rests) > len(rsc_frames(plain.state, dt))
+    with pytest.raises(ValueError, match="pause_s"):
+        ExpertConfig(pause_s=-1.0)

@@ -114,7 +114,7 @@ def _once(flag: str, values: list) -> None:
 
 
 def check_arguments(levels, skills, episodes: int, variation: str, *, workers: int = 1, noise: float = 0.0,
-                    noise_kind: str = "white", valid_fraction: float = 0.0, image_size: int = 224,
+                    noise_kind: str = "white", pause_s: float = 0.0, valid_fraction: float = 0.0, image_size: int = 224,
                     control_hz: float = 10.0, phrasing: str = "train", out=None, seed: int = 0,
                     per_skill: dict[str, int] | None = None, force: bool = False):
     """Raise ValueError, saying what is allowed, for any bad argument; return the checked levels and skills.
@@ -144,6 +144,8 @@ def check_arguments(levels, skills, episodes: int, variation: str, *, workers: i
 
     if noise_kind not in NOISE_KINDS:
         raise ValueError(f"--noise-kind must be one of: {', '.join(NOISE_KINDS)}; not {noise_kind!r}")
+    if _finite("--expert-pause", pause_s) < 0:
+        raise ValueError(f"--expert-pause must be >= 0 seconds, not {pause_s}")
     if not 0.0 <= _finite("--valid-fraction", valid_fraction) < 1.0:
         raise ValueError(f"--valid-fraction must be in [0, 1), not {valid_fraction}")
     from pivot_r.sim.env import EnvConfig
@@ -210,7 +212,7 @@ class DemoWorker:
         from pivot_r.expert.demonstrator import ExpertConfig, record_demo
 
         s = self.settings
-        cfg = ExpertConfig(noise=s["noise"], noise_kind=s["noise_kind"], seed=job.seed)
+        cfg = ExpertConfig(noise=s["noise"], noise_kind=s["noise_kind"], pause_s=s["pause_s"], seed=job.seed)
         return record_demo(self.env, job.seed, {"level": job.level, "skill": job.skill, "variation": s["variation"]},
                            cfg)
 
@@ -227,7 +229,7 @@ def run_jobs(jobs: list[Job], settings: dict, workers: int):
 def collect(levels, skills, episodes: int, seed: int, out: str | Path, workers: int = 1, image_size: int = 224,
             variation: str = "seen", phrasing: str = "train", noise: float = 0.0, valid_fraction: float = 0.1,
             progress: bool = True, control_hz: float = 10.0, per_skill: dict[str, int] | None = None,
-            noise_kind: str = "white", force: bool = False) -> dict:
+            noise_kind: str = "white", pause_s: float = 0.0, force: bool = False) -> dict:
     """Collect and write the dataset; returns the summary (per skill / level attempted and kept).
 
     Raises ValueError for a bad argument (before starting anything), an existing `out` among them unless `force`,
@@ -239,18 +241,20 @@ def collect(levels, skills, episodes: int, seed: int, out: str | Path, workers: 
     from pivot_r.sim.env import EnvConfig
 
     levels, skills = check_arguments(levels, skills, episodes, variation, workers=workers, noise=noise,
-                                     noise_kind=noise_kind, valid_fraction=valid_fraction, image_size=image_size,
+                                     noise_kind=noise_kind, pause_s=pause_s, valid_fraction=valid_fraction,
+                                     image_size=image_size,
                                      control_hz=control_hz, phrasing=phrasing, out=out, seed=seed,
                                      per_skill=per_skill, force=force)
     out = Path(out)
     jobs = make_jobs(levels, skills, episodes, seed, per_skill)
     workers = worker_count(workers, len(jobs))
     settings = {"image_size": image_size, "phrasing": phrasing, "noise": noise, "noise_kind": noise_kind,
-                "variation": variation, "control_hz": control_hz}
+                "pause_s": pause_s, "variation": variation, "control_hz": control_hz}
     env_config = {**asdict(EnvConfig(image_size=image_size, phrasing=phrasing, control_hz=control_hz)),
                   "variation": variation, "noise": noise,
                   # only with noise, so a clean collection records (and identifies its content) as before
                   **({"noise_kind": noise_kind} if noise else {}),
+                  **({"expert_pause_s": pause_s} if pause_s else {}),
                   "seed": seed, "levels": levels, "skills": skills,
                   "episodes_per_task": episodes, **({"episodes_per_skill": dict(per_skill)} if per_skill else {})}
     stats = {"skill": defaultdict(lambda: [0, 0]), "level": defaultdict(lambda: [0, 0])}
@@ -361,6 +365,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--noise-kind", default="white", choices=("white", "drift"),
                    help="white: independent per step on the motion axes; drift: a slow bias on x, y while travelling "
                         "to something (pivot_r.expert.demonstrator)")
+    p.add_argument("--expert-pause", type=float, default=0.0, metavar="SECONDS",
+                   help="the expert holds still this long after each primitive (0: it moves on at once)")
     p.add_argument("--valid-fraction", type=float, default=0.1, help="share of demos in the valid mask, [0, 1)")
     p.add_argument("--summary-json", help="also write the summary here (e.g. data/results/expert_success.json)")
     p.add_argument("--force", action="store_true",
@@ -389,7 +395,8 @@ def main(argv=None) -> int:
     try:
         per_skill = parse_per_skill(args.episodes_per_skill)
         check_arguments(args.levels, skills, args.episodes_per_task, args.variation, workers=args.workers,
-                        noise=args.noise, noise_kind=args.noise_kind, valid_fraction=args.valid_fraction,
+                        noise=args.noise, noise_kind=args.noise_kind, pause_s=args.expert_pause,
+                        valid_fraction=args.valid_fraction,
                         image_size=args.image_size, control_hz=args.control_hz, phrasing=args.phrasing, out=args.out,
                         seed=args.seed, per_skill=per_skill, force=args.force)
         if args.summary_json and (Path(args.summary_json).is_dir() or Path(args.summary_json).suffix != ".json"):
@@ -406,6 +413,7 @@ def main(argv=None) -> int:
         summary = collect(args.levels, skills, args.episodes_per_task, args.seed, args.out, args.workers,
                           args.image_size, args.variation, args.phrasing, args.noise, args.valid_fraction,
                           control_hz=args.control_hz, per_skill=per_skill, noise_kind=args.noise_kind,
+                          pause_s=args.expert_pause,
                           force=args.force)
     except BaseException as e:  # collect() has cleaned up (no file, no worker) whatever ended it
         if _INTERRUPTED or isinstance(e, KeyboardInterrupt):

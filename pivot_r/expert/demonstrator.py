@@ -52,6 +52,10 @@ class ExpertConfig:
     push_distance: float = 0.14  # push front / aside (success needs 10 cm)
     max_motion_s: float = 6.0    # a single motion that takes longer than this gives up
     slow_speed: float = 0.15     # m/s for lowering, pushing and swinging the door
+    # seconds to hold still once each primitive is done, before the next one starts. 0 (the default) moves on at
+    # once, so robot-state-change frames (the hand at rest) are rare; > 0 gives every primitive one (the `rsc`
+    # ablation's control: issue "ablations", docs/results.md)
+    pause_s: float = 0.0
 
     def __post_init__(self):
         if not (np.isfinite(self.noise) and self.noise >= 0):
@@ -60,6 +64,8 @@ class ExpertConfig:
             raise ValueError(f"ExpertConfig.noise_kind {self.noise_kind!r} is not one of: {', '.join(NOISE_KINDS)}")
         if not (np.isfinite(self.drift_time) and self.drift_time > 0):
             raise ValueError(f"ExpertConfig.drift_time must be > 0 seconds, not {self.drift_time!r}")
+        if not (np.isfinite(self.pause_s) and self.pause_s >= 0):
+            raise ValueError(f"ExpertConfig.pause_s must be >= 0 seconds, not {self.pause_s!r}")
 
 
 class Expert:
@@ -73,6 +79,7 @@ class Expert:
         self.index = 0
         self._gen = self._controller(self.plan[0])
         self.done = False
+        self._paused, self._pause_left = False, 0  # pause_s: whether this primitive has paused, and steps left
         # drift starts from its stationary distribution; white noise draws nothing here, so its stream (and the
         # data collected with it) is what it was before drift existed
         drifting = self.cfg.noise_kind == "drift" and self.cfg.noise > 0
@@ -81,11 +88,18 @@ class Expert:
     def act(self) -> tuple[np.ndarray, int]:
         """(clean action, primitive index) for the current step. After the plan, the expert holds still."""
         while not self.done:
+            if self._pause_left > 0:  # the pause belongs to the primitive just done: its completion frame follows it
+                self._pause_left -= 1
+                return self._hold(self.env.gripper_cmd), self.index
             try:
                 if progress.completed(self.env, self.plan, self.index):
                     raise StopIteration
                 return next(self._gen), self.index
             except StopIteration:
+                if self.cfg.pause_s > 0 and not self._paused:
+                    self._paused, self._pause_left = True, self._steps(self.cfg.pause_s)
+                    continue
+                self._paused = False
                 self.index += 1
                 if self.index >= len(self.plan):
                     self.done = True

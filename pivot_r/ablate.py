@@ -154,12 +154,16 @@ def table_of(summaries: dict, command: str) -> dict:
     return _table([BY_NAME[n] for n in summaries], summaries, command)
 
 
-def table(variants: list[Variant], command: str) -> dict:
-    """ablations.json: each finished variant's success per level, and its paired test against its reference."""
+def finished(variants=VARIANTS) -> dict:
+    """The evaluation summary (results.json) of each variant that has one, by name."""
     from pivot_r.evaluation.tables import load_summary
 
-    done = {v.name: load_summary(eval_dir(v)) for v in variants if (eval_dir(v) / "results.json").is_file()}
-    return _table(variants, done, command)
+    return {v.name: load_summary(eval_dir(v)) for v in variants if (eval_dir(v) / "results.json").is_file()}
+
+
+def table(variants: list[Variant], command: str) -> dict:
+    """ablations.json: each finished variant's success per level, and its paired test against its reference."""
+    return _table(variants, finished(variants), command)
 
 
 def _table(variants: list[Variant], done: dict, command: str) -> dict:

@@ -61,6 +61,9 @@ _MEASUREMENTS = {
     "feature_distance.json": "D1 = |F_O - F_M| and D2 = |F_M' - F_M| along held-out demos, the cpu PIVOT-R",
 }
 
+# The ablation table's training runs (pivot_r.ablate's Variant.run, less "ablate-") that have been evaluated.
+ABLATION_RUNS = ("ref", "next", "pac", "rsc", "interval", "final", "paper_inputs", "next_paper_inputs")
+
 RESULTS: tuple[Result, ...] = (
     Result(MAIN, "record", "the table of record: the cpu preset in the paper's condition on the test seeds, PIVOT-R "
            "and GR-1 over training seeds 0-2, the perceived parser's row and two controls"),
@@ -77,6 +80,12 @@ RESULTS: tuple[Result, ...] = (
            MAIN),
     Result("ahe.json", "ablation", "PIVOT-R with the perceived parser under AHE against sync, dev seeds", DEV),
     Result("eval/cpu-ahe/", "ablation", "its AHE evaluation", "ahe.json"),
+    Result("ablations.json", "ablation", "the paper's ablation table: variants of the record configuration at one "
+           "2,000-step budget, each paired with its reference on the dev seeds (python -m pivot_r.ablate)"),
+    *(Result(f"eval/cpu-ablate-{run}/", "ablation", f"the `{run}` variant's training, evaluated on the dev seeds",
+             "ablations.json") for run in ABLATION_RUNS),
+    *(Result(f"feature_distance_{name}.json", "ablation", f"D1 and D2 along held-out demos and dev rollouts, the "
+             f"2,000-step {name} checkpoint of the ablation table", "ablations.json") for name in ("pac_rsc", "next")),
     *(Result(path, "diagnostic", what) for path, what in _MEASUREMENTS.items()),
 )
 BY_PATH = {r.path: r for r in RESULTS}

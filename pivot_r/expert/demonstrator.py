@@ -54,7 +54,7 @@ class ExpertConfig:
     slow_speed: float = 0.15     # m/s for lowering, pushing and swinging the door
     # seconds to hold still once each primitive is done, before the next one starts. 0 (the default) moves on at
     # once, so robot-state-change frames (the hand at rest) are rare; > 0 gives every primitive one (the `rsc`
-    # ablation's control: issue "ablations", docs/results.md)
+    # ablation's control: the rsc_pause variant of pivot_r/ablate.py)
     pause_s: float = 0.0
 
     def __post_init__(self):

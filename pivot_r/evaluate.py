@@ -109,7 +109,7 @@ def _arg_parser() -> argparse.ArgumentParser:
     p.add_argument("--rates", type=float, nargs=3, metavar=("PARSER", "SCENE", "ACTION"),
                    help="with --executor ahe: the modules' rates in Hz (default 1, 3.33 and the control rate)")
     p.add_argument("--parser-latency-ms", type=float,
-                   help="with --executor ahe: the latency charged to the parser (default: its measured one)")
+                   help="with --executor ahe: the latency charged to the parser (default 1 ms: ready by the next control tick)")
     p.add_argument("--workers", type=int, default=1, help="worker processes (capped at the episodes and the cores)")
     p.add_argument("--out", required=True, help="folder for episodes.jsonl, results.json and replays")
     p.add_argument("--replays", action="store_true", help="MeshCat HTML replays of one success and one failure")

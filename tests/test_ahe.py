@@ -186,6 +186,20 @@ def test_the_bench_times_both_modes_in_one_run(tmp_path):
     assert run["ratio_sync_over_ahe"]["control_step_ms_mean"] > 0
 
 
+def test_the_bench_caps_its_kernels_at_avx2_when_asked(tmp_path):
+    """--isa avx2 runs in a child whose torch dispatches AVX2 kernels, and the result says so."""
+    import json
+
+    from pivot_r.bench import ahe as bench
+
+    out = tmp_path / "bench_avx2.json"
+    assert bench.main(["--presets", "cpu", "--parsers", "grounded", "--seconds", "0.5", "--sync-steps", "1",
+                       "--isa", "avx2", "--out", str(out)]) == 0
+    doc = json.loads(out.read_text())
+    assert doc["isa"] == "avx2" and "(AVX2 kernels)" in doc["machine"]
+    assert doc["results"]["cpu"]["grounded"]["ahe"]["steps"] >= 1
+
+
 def test_evaluate_runs_a_checkpoint_under_ahe_and_records_its_rates(pick_cache, tmp_path):
     """`python -m pivot_r.evaluate --executor ahe`: a trained smoke checkpoint on the simulated clock, the grounded
     parser charged SmolLM2's latency; the log header and every record say what the executor did."""

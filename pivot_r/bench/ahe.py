@@ -11,10 +11,16 @@ the control step (new image -> action, encoder included; the simulator's step is
 each mode and the sync/AHE ratio, each module's latency p50/p95 and achieved rate, and how old the primitive and
 the waypoint feature are when the action module uses them. All in one run, so the ratios compare like with like.
 The paper's RTX 4090 figures, for scale: 756 ms per step in sync, 27 ms with AHE (28x).
+
+`--isa avx2` reruns the bench in a child process whose torch, MKL and oneDNN kernels stop at AVX2 (no AVX-512, no
+bf16 dot products): the code path of an AVX2-only machine, on this machine's cores and caches. It is not a
+measurement of another CPU: an older core is slower per clock as well. The machine field records the kernels used.
 """
 from __future__ import annotations
 
 import argparse
+import os
+import subprocess
 import sys
 
 import torch
@@ -26,6 +32,9 @@ from pivot_r.core.provenance import cpu_description
 from pivot_r.evaluation.ahe import Pacer, Rates, ThreadedExecutor
 
 PAPER_MS = {"sync": 756.0, "ahe": 27.0}
+# the switches that cap each kernel library at an instruction set; read when the library first dispatches, so they
+# are set before the child process starts
+ISA_ENV = {"avx2": {"ATEN_CPU_CAPABILITY": "avx2", "MKL_ENABLE_INSTRUCTIONS": "AVX2", "ONEDNN_MAX_CPU_ISA": "AVX2"}}
 
 
 def run_mode(modules, env, mode: str, rates: Rates, steps: int, seed: int) -> dict:
@@ -83,9 +92,14 @@ def main(argv=None) -> int:
     p.add_argument("--sync-steps", type=int, default=config.smoke_or(10, 2), help="control steps in sync mode")
     p.add_argument("--ckpt", help="time a trained checkpoint instead of random weights (its own preset)")
     p.add_argument("--threads", type=int, help="torch threads (default: torch's own choice)")
+    p.add_argument("--isa", choices=["native", *ISA_ENV], default="native",
+                   help="cap the kernels at this instruction set (a child process; see above)")
     p.add_argument("--out", default=str(config.RESULTS_DIR / "bench_ahe.json"))
     argv = sys.argv[1:] if argv is None else list(argv)
     args = p.parse_args(argv)
+    if args.isa != "native" and any(os.environ.get(k) != v for k, v in ISA_ENV[args.isa].items()):
+        env = {**os.environ, **ISA_ENV[args.isa]}
+        return subprocess.run([sys.executable, "-m", "pivot_r.bench", "ahe", *argv], env=env).returncode
     try:
         rates = Rates(*args.rates)
     except ValueError as e:
@@ -97,7 +111,8 @@ def main(argv=None) -> int:
     results = {preset: {parser: bench(preset, parser, rates, args.seconds, args.sync_steps, args.ckpt)
                         for parser in args.parsers} for preset in args.presets}
     doc = {"command": recorded_command("pivot_r.bench", ["ahe", *argv]),
-           "machine": f"{cpu_description()}, torch {torch.__version__}, {torch.get_num_threads()} threads",
+           "machine": f"{cpu_description()}, torch {torch.__version__} ({torch.backends.cpu.get_cpu_capability()} "
+                      f"kernels), {torch.get_num_threads()} threads", "isa": args.isa,
            "smoke": config.SMOKE, "rates_hz": rates.as_dict(), "weights": args.ckpt or "random (cost only)",
            "results": results, "paper_rtx4090_ms_per_step": PAPER_MS}
     write_json(args.out, doc, indent=1)

@@ -20,8 +20,11 @@ Decisions the paper leaves open (docs/design.md §11):
 Two clocks behind one interface (`step(obs, info) -> action`):
 - `SimulatedExecutor`: a deterministic clock. Control step k happens at k / v3 seconds. A module due at a tick
   starts there if it is free, computes on that tick's snapshot at once, and its output becomes visible `latency`
-  seconds later: the latency measured on the call, or the one charged in `latency_ms` (say SmolLM2's 19 s while
-  the fast `grounded` parser computes the answer). Success under staleness is then reproducible from a seed.
+  seconds later: the one charged in `latency_ms` (say SmolLM2's 19 s while the fast `grounded` parser computes the
+  answer), else FAST_LATENCY_MS, ready by the next control tick, as every module of the `cpu` preset is on these
+  CPUs (bench_ahe.json: scene module p95 11 ms, `perceived` parser p95 24 ms, against a 100 ms tick). The latency
+  measured on each call is recorded but never moves the timeline, so a loaded machine plays the same run: success
+  under staleness is reproducible from a seed.
 - `ThreadedExecutor`: real threads on the wall clock, for timing and for the live viewer.
 
 Faults never stop the control loop: a module that raises or returns garbage (NaN, the wrong shape or type) keeps
@@ -210,9 +213,12 @@ class _Executor:
                 "modules": {m: s.summary(self.elapsed_s) for m, s in self.stats.items()}}
 
 
+FAST_LATENCY_MS = 1.0   # what the simulated clock charges a module it is not told about: ready by the next tick
+
+
 class SimulatedExecutor(_Executor):
     """The deterministic clock: control step k at k / rates.action seconds; module outputs appear after their
-    (measured or charged) latency."""
+    charged latency (FAST_LATENCY_MS unless `latency_ms` says otherwise)."""
 
     def __init__(self, modules: Modules, mode: str = "ahe", rates: Rates = Rates(),
                  latency_ms: dict[str, float] | None = None, **kw):
@@ -222,7 +228,7 @@ class SimulatedExecutor(_Executor):
             raise ValueError(f"latency_ms charges the parser and the scene module, not {sorted(unknown)}")
         if any(not (math.isfinite(v) and v >= 0) for v in (latency_ms or {}).values()):
             raise ValueError(f"charged latencies must be finite and >= 0 ms, not {latency_ms}")
-        self.latency_ms = dict(latency_ms or {})
+        self.latency_ms = {"parser": FAST_LATENCY_MS, "scene": FAST_LATENCY_MS, **(latency_ms or {})}
         self.reset()
 
     def reset(self) -> None:
@@ -233,8 +239,8 @@ class SimulatedExecutor(_Executor):
 
     def _run(self, module: str, now: float, *args) -> None:
         fn = self.modules.parse if module == "parser" else self.modules.predict_waypoint
-        value, seconds = self._call(module, fn, *args, now=now)
-        charged = self.latency_ms.get(module, 1000.0 * seconds) / 1000.0
+        value, _ = self._call(module, fn, *args, now=now)  # its measured latency goes to the stats only
+        charged = self.latency_ms[module] / 1000.0
         self.timeline.append((module, now, now + charged))
         if value is None:
             return

@@ -39,7 +39,7 @@ class EvalConfig:
     #                                    instead of the expert's 8 mm: a diagnostic (tables refuse it)
     executor: str = "sync"            # "sync": every module every step; "ahe": pivot_r.evaluation.ahe, simulated clock
     rates: tuple[float, float, float] = (1.0, 10.0 / 3.0, 10.0)   # AHE: parser, scene module, action module (Hz)
-    parser_latency_ms: float | None = None  # AHE: the latency charged to the parser (None: its measured one)
+    parser_latency_ms: float | None = None  # AHE: the latency charged to the parser (None: ahe.FAST_LATENCY_MS)
 
     def __post_init__(self):
         from pivot_r.vlm import PARSERS

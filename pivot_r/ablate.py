@@ -3,11 +3,12 @@
     python -m pivot_r.ablate --set waypoints   pac+rsc (the reference), pac, rsc, next, interval, final
     python -m pivot_r.ablate --set modules     no_primitive, pixel_decoder, large_action, ahe
     python -m pivot_r.ablate --set parsers     grounded, perceived (oracle is the reference)
-    python -m pivot_r.ablate --set conditions  pac+rsc and next on the paper's inputs (no perceived target)
+    python -m pivot_r.ablate --set conditions  pac+rsc, next and final on the paper's inputs (no perceived target)
     python -m pivot_r.ablate --set pausing     rsc on demos of an expert that pauses at each goal (below)
     python -m pivot_r.ablate --set all         all of the above but pausing and smollm (sets of their own: below)
     python -m pivot_r.ablate --dry-run         the commands, in order; run nothing
     python -m pivot_r.ablate --tables          data/results/ablations.json from the finished variants
+    python -m pivot_r.ablate --steps 5000 --variants final next   chosen variants at the record's budget (below)
 
 Every variant is the record configuration (the `cpu` preset in the paper's condition) with one change, trained on
 the same dataset and SimCLIP, from the same seed, for the same BUDGET_STEPS, and evaluated on the same `dev`
@@ -21,6 +22,11 @@ is neither retrained nor re-evaluated.
 (collect --expert-pause 0.5), so that every primitive has a robot-state-change frame: it tells a loss of `rsc` that
 comes from our expert's sparse rests apart from the paper's reason. It collects a dataset of its own and builds its
 feature cache (about 30 min on two cores before it trains), so it is a set of its own as well.
+
+`--steps N` trains the variants for N steps instead, as runs of their own (`ablate<N>-<variant>`), and `--tables`
+then writes data/results/ablations_<N>.json. At the record's budget (the `cpu` preset's 5,000 steps) the reference
+is the record's own seed-0 PIVOT-R and its `dev` evaluation: the same configuration, data and seed, so it is not
+trained again. `--variants` picks rows by name instead of a set (the reference is always added).
 
 `--set smollm` evaluates the reference with the SmolLM2 parser. Its parser call took 7.8 s (p50) on this 2-core CPU
 (data/results/parsing.json), and the sync executor calls it at every step: 200 episodes of about 100 steps are days
@@ -38,8 +44,10 @@ from pathlib import Path
 from pivot_r.core.command import recorded_command
 from pivot_r.core.config import DATA_DIR, RESULTS_DIR
 from pivot_r.core.io import write_json
+from pivot_r.models.config import PRESETS
 
 BUDGET_STEPS = 2000          # the screen budget of every variant (the record's is 5,000)
+RECORD_STEPS = PRESETS["cpu"].steps
 REFERENCE = "pac+rsc"
 OUT = RESULTS_DIR / "ablations.json"
 
@@ -58,10 +66,13 @@ class Variant:
     paper_delta: float | None = None  # the paper's change of mean from its PIVOT-R (its ablation table)
     own_data: bool = False           # `train` changes the demos: the run collects data/miniwave-<run>.hdf5
 
-    @property
-    def run(self) -> str:
-        """The pipeline run (`--name`) whose checkpoint it evaluates."""
-        return "ablate-ref" if self.train is None or self.name == REFERENCE else f"ablate-{self.name.replace('+', '-')}"
+    def run(self, steps: int = BUDGET_STEPS) -> str:
+        """The pipeline run (`--name`) whose checkpoint it evaluates, at a budget of `steps`; at the record's budget
+        the reference is the record's main run (name "")."""
+        prefix = "ablate" if steps == BUDGET_STEPS else f"ablate{steps}"
+        if self.train is None or self.name == REFERENCE:
+            return "" if steps == RECORD_STEPS else f"{prefix}-ref"
+        return f"{prefix}-{self.name.replace('+', '-')}"
 
 
 VARIANTS = (
@@ -86,6 +97,8 @@ VARIANTS = (
             ("--set", "perceived_target=false")),
     Variant("next_paper_inputs", "conditions", "next on the paper's inputs: no perceived target",
             ("--waypoints", "next", "--set", "perceived_target=false"), reference="paper_inputs", paper_delta=-29.7),
+    Variant("final_paper_inputs", "conditions", "final on the paper's inputs: no perceived target",
+            ("--waypoints", "final", "--set", "perceived_target=false"), reference="paper_inputs", paper_delta=-12.8),
     Variant("rsc_pause", "pausing", "rsc frames only, on demos of an expert that pauses after every primitive",
             ("--expert-pause", "0.5", "--waypoints", "rsc"), reference="rsc", own_data=True),
     Variant("smollm", "smollm", "the SmolLM2-135M parser", None, parser="smollm", paper_delta=None),
@@ -95,35 +108,59 @@ SETS = ("waypoints", "modules", "parsers", "conditions", "pausing", "smollm", "a
 APART = ("pausing", "smollm")  # sets that `all` leaves out (module docstring)
 
 
-def chosen(which: str) -> list[Variant]:
-    """The variants of a set, the reference first (every other row is paired with it)."""
-    rows = [v for v in VARIANTS if (v.group not in APART if which == "all" else v.group == which)]
+def chosen(which: str, names=()) -> list[Variant]:
+    """The variants of a set, or those `names`d, the reference first (every other row is paired with it)."""
+    unknown = set(names) - set(BY_NAME)
+    if unknown:
+        raise ValueError(f"no variant {', '.join(sorted(unknown))}; the variants: {', '.join(BY_NAME)}")
+    rows = ([BY_NAME[n] for n in names] if names else
+            [v for v in VARIANTS if (v.group not in APART if which == "all" else v.group == which)])
     needs = {BY_NAME[REFERENCE]} | {BY_NAME[v.reference] for v in rows}
     return [v for v in VARIANTS if v in needs or v in rows]
 
 
-def eval_dir(v: Variant) -> Path:
+def to_run(variants: list[Variant], done: dict) -> list[Variant]:
+    """The variants still to run: those without an evaluation, and the reference when a variant still to run
+    evaluates its checkpoint. A finished variant is skipped even where its checkpoint is gone (a fresh clone holds
+    the committed results.json, not the weights), so that a clone carries on the table instead of retraining it."""
+    todo = [v for v in variants if v.name not in done]
+    if any(v.train is None for v in todo):
+        todo = [v for v in variants if v in todo or v.name == REFERENCE]
+    skipped = [v.name for v in variants if v not in todo]
+    if skipped:
+        print(f"[ablate] finished already (results.json), not run again: {', '.join(skipped)}", flush=True)
+    return todo
+
+
+def out_path(steps: int = BUDGET_STEPS) -> Path:
+    return OUT if steps == BUDGET_STEPS else OUT.with_name(f"ablations_{steps}.json")
+
+
+def eval_dir(v: Variant, steps: int = BUDGET_STEPS) -> Path:
     from pivot_r.pipeline import RunConfig
 
-    folder = RunConfig(preset="cpu", name=v.run, parser=v.parser, seed_set="dev").eval_dir("pivot_r", "seen")
+    folder = RunConfig(preset="cpu", name=v.run(steps), parser=v.parser, seed_set="dev").eval_dir("pivot_r", "seen")
     return folder.parent.with_name(folder.parent.name + "-ahe") / "seen" if v.executor == "ahe" else folder
 
 
-def commands(v: Variant, python: str = sys.executable) -> list[list[str]]:
+def commands(v: Variant, python: str = sys.executable, steps: int = BUDGET_STEPS) -> list[list[str]]:
     """The pipeline run that trains and evaluates a variant with a training of its own; for one without, the
     evaluation of the reference's checkpoint with its parser and executor."""
     from pivot_r.pipeline import RunConfig
 
+    name = v.run(steps)
     if v.train is not None:
-        # every variant trains on the record's data, but one that changes the demos
-        dataset = [] if v.own_data else ["--dataset", str(DATA_DIR / "miniwave.hdf5")]
-        return [[python, "-m", "pivot_r.pipeline", "--preset", "cpu", "--seed-set", "dev", "--name", v.run,
-                 *dataset, "--models", "pivot_r", "--variations", "seen", "--set", f"steps={BUDGET_STEPS}",
-                 *v.train, "--stages", *(["collect"] if v.own_data else []), "train", "evaluate"]]
-    run = RunConfig(preset="cpu", name=v.run, seed_set="dev")  # the pipeline's episodes, seeds and workers
+        # every variant trains on the record's data, but one that changes the demos; the record's main run (the
+        # reference at its budget) is named by no --name and no budget of its own
+        dataset = [] if v.own_data or not name else ["--dataset", str(DATA_DIR / "miniwave.hdf5")]
+        budget = ["--set", f"steps={steps}"] if steps != RECORD_STEPS else []
+        return [[python, "-m", "pivot_r.pipeline", "--preset", "cpu", "--seed-set", "dev",
+                 *(["--name", name] if name else []), *dataset, "--models", "pivot_r", "--variations", "seen",
+                 *budget, *v.train, "--stages", *(["collect"] if v.own_data else []), "train", "evaluate"]]
+    run = RunConfig(preset="cpu", name=name, seed_set="dev")  # the pipeline's episodes, seeds and workers
     return [[python, "-m", "pivot_r.evaluate", "--ckpt", str(run.ckpt("pivot_r")), "--levels", "1", "2", "3", "4",
              "--episodes", str(run.eval_episodes), "--parser", v.parser, "--executor", v.executor, "--seed",
-             str(run.eval_seed), "--workers", str(run.workers), "--out", str(eval_dir(v)), "--replays"]]
+             str(run.eval_seed), "--workers", str(run.workers), "--out", str(eval_dir(v, steps)), "--replays"]]
 
 
 def small_run(names, dataset, cache, encoder: str, work, steps: int, episodes: int, preset: str = "smoke") -> dict:
@@ -137,7 +174,7 @@ def small_run(names, dataset, cache, encoder: str, work, steps: int, episodes: i
     variants = [BY_NAME[REFERENCE]] + [BY_NAME[n] for n in names if n != REFERENCE]
     out = {}
     for v in variants:
-        run = work / v.run  # --resume: a run cut short goes on, a finished one is only read
+        run = work / v.run()  # --resume: a run cut short goes on, a finished one is only read
         rc = train.main(["--model", "pivot_r", "--preset", preset, "--steps", str(steps), "--dataset", str(dataset),
                          "--cache", str(cache), "--image-encoder", encoder, "--out", str(run), "--threads", "1",
                          "--resume", *(v.train or ())])
@@ -149,24 +186,25 @@ def small_run(names, dataset, cache, encoder: str, work, steps: int, episodes: i
     return out
 
 
-def table_of(summaries: dict, command: str) -> dict:
+def table_of(summaries: dict, command: str, steps: int = BUDGET_STEPS) -> dict:
     """ablations.json's layout from summaries in memory (`small_run`'s): the table a notebook shows."""
-    return _table([BY_NAME[n] for n in summaries], summaries, command)
+    return _table([BY_NAME[n] for n in summaries], summaries, command, steps)
 
 
-def finished(variants=VARIANTS) -> dict:
-    """The evaluation summary (results.json) of each variant that has one, by name."""
+def finished(variants=VARIANTS, steps: int = BUDGET_STEPS) -> dict:
+    """The evaluation summary (results.json) of each variant that has one at that budget, by name."""
     from pivot_r.evaluation.tables import load_summary
 
-    return {v.name: load_summary(eval_dir(v)) for v in variants if (eval_dir(v) / "results.json").is_file()}
+    return {v.name: load_summary(eval_dir(v, steps)) for v in variants
+            if (eval_dir(v, steps) / "results.json").is_file()}
 
 
-def table(variants: list[Variant], command: str) -> dict:
+def table(variants: list[Variant], command: str, steps: int = BUDGET_STEPS) -> dict:
     """ablations.json: each finished variant's success per level, and its paired test against its reference."""
-    return _table(variants, finished(variants), command)
+    return _table(variants, finished(variants, steps), command, steps)
 
 
-def _table(variants: list[Variant], done: dict, command: str) -> dict:
+def _table(variants: list[Variant], done: dict, command: str, steps: int) -> dict:
     from pivot_r.core.paired import paired
     from pivot_r.evaluation.tables import success_row
 
@@ -183,7 +221,7 @@ def _table(variants: list[Variant], done: dict, command: str) -> dict:
                        paired_with_reference={"only_ref": pair["ref_only"], "only_variant": pair["variant_only"],
                                               "p_value": pair["p_value"]})
         rows[v.name] = row
-    return {"preset": "cpu", "budget_steps": BUDGET_STEPS, "seeds": "dev", "reference": REFERENCE,
+    return {"preset": "cpu", "budget_steps": steps, "seeds": "dev", "reference": REFERENCE,
             "command": command, "variants": rows,
             "not_finished": [v.name for v in variants if v.name not in done]}
 
@@ -194,16 +232,29 @@ def main(argv=None) -> int:
                                 epilog=__doc__.split("\n\n", 1)[1])
     p.add_argument("--set", dest="which", default="all", choices=SETS, help="which variants (default all)")
     p.add_argument("--dry-run", action="store_true", help="print the commands, run nothing")
-    p.add_argument("--tables", action="store_true", help=f"write {OUT.name} from the finished variants only")
+    p.add_argument("--variants", nargs="+", default=(), metavar="NAME", help="these variants instead of a --set")
+    p.add_argument("--steps", type=int, default=BUDGET_STEPS,
+                   help=f"the training budget of every variant (default {BUDGET_STEPS}; see above)")
+    p.add_argument("--tables", action="store_true", help=f"write {OUT.name} (or ablations_<steps>.json) from the "
+                                                          "finished variants only")
     args = p.parse_args(argv)
-    variants = chosen(args.which)
+    if args.steps < 1:
+        p.error(f"--steps must be >= 1, not {args.steps}")
+    try:
+        variants = chosen(args.which, args.variants)
+    except ValueError as e:
+        p.error(str(e))
     if args.tables:
-        out = table(list(VARIANTS), recorded_command("pivot_r.ablate", argv))
+        # at the screen budget every variant is a row; at another, the rows that were run
+        done = finished(VARIANTS, args.steps)
+        rows = list(VARIANTS) if args.steps == BUDGET_STEPS else [v for v in VARIANTS if v.name in done]
+        out = _table(rows, done, recorded_command("pivot_r.ablate", argv), args.steps)
         print(f"[ablate] {len(out['variants'])} variants finished, not yet: {', '.join(out['not_finished']) or 'none'}")
-        print(f"[ablate] -> {write_json(OUT, out)}")
+        print(f"[ablate] -> {write_json(out_path(args.steps), out)}")
         return 0
-    for v in variants:
-        for cmd in commands(v):
+    done = {} if args.dry_run else finished(variants, args.steps)
+    for v in to_run(variants, done):
+        for cmd in commands(v, steps=args.steps):
             print(f"[ablate] {v.name}: {shlex.join(cmd)}", flush=True)
             if not args.dry_run and subprocess.call(cmd) != 0:
                 print(f"[ablate] {v.name} stopped; run the same command again to resume (finished steps are kept)",

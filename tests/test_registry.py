@@ -91,7 +91,8 @@ def test_every_recorded_command_parses_and_writes_its_own_file(result, monkeypat
             assert tables and str(own) in tables[0], (command, tables)
             continue
         ns = _parsed(words[2:], monkeypatch)
-        if getattr(ns, "out", None):
-            out = _under_results(Path(ns.out))
+        written = getattr(ns, "summary_json", None) or getattr(ns, "out", None)  # collect's result: its summary
+        if written:
+            out = _under_results(Path(written))
             companion = own.parent == out.parent and own.stem.startswith(out.stem + "_")  # encoder_probe's _details
             assert out == own or own in out.parents or companion, (command, out)

@@ -58,17 +58,19 @@ _MEASUREMENTS = {
     "bench_sim.json": "simulator and collection throughput",
     "bench_model.json": "encoder and model throughput and latency per preset",
     "bench_ahe.json": "control step, module latency and staleness in sync and under AHE",
+    "bench_ahe_avx2.json": "the same for the cpu preset, every kernel library capped at AVX2 (--isa avx2)",
     "feature_distance.json": "D1 = |F_O - F_M| and D2 = |F_M' - F_M| along held-out demos, the cpu PIVOT-R",
 }
 
 # The ablation table's training runs (pivot_r.ablate's Variant.run, less "ablate-") that have been evaluated.
-ABLATION_RUNS = ("ref", "next", "pac", "rsc", "interval", "final", "paper_inputs", "next_paper_inputs")
+ABLATION_RUNS = ("ref", "next", "pac", "rsc", "interval", "final", "no_primitive", "pixel_decoder", "large_action",
+                 "paper_inputs", "next_paper_inputs")
 
 RESULTS: tuple[Result, ...] = (
     Result(MAIN, "record", "the table of record: the cpu preset in the paper's condition on the test seeds, PIVOT-R "
            "and GR-1 over training seeds 0-2, the perceived parser's row and two controls"),
-    Result("generalization.json", "superseded", "the previous main run (every model reading the parser's choice of "
-           "target, dev seeds) on levels 2-4 under each variation, until the record's generalisation runs replace it"),
+    Result("generalization.json", "record", "the record's seed-0 models on levels 2-4 under each variation (seen, "
+           "unseen table, changing light, more distractors), test seeds", MAIN),
     Result(DEV, "screen", "the cpu preset in the paper's condition (only PIVOT-R reads the parser's primitive and "
            "target), 5,000 steps: the four models, oracle parser, dev seeds"),
     Result("eval/cpu/", "screen", "its evaluations, and PIVOT-R with the perceived parser (nothing privileged)", DEV),
@@ -84,8 +86,14 @@ RESULTS: tuple[Result, ...] = (
            "2,000-step budget, each paired with its reference on the dev seeds (python -m pivot_r.ablate)"),
     *(Result(f"eval/cpu-ablate-{run}/", "ablation", f"the `{run}` variant's training, evaluated on the dev seeds",
              "ablations.json") for run in ABLATION_RUNS),
+    Result("ablations_5000.json", "ablation", "chosen rows at the record's 5,000 steps, paired with the record's "
+           "seed-0 PIVOT-R on the dev seeds (python -m pivot_r.ablate --steps 5000)"),
+    Result("eval/cpu-ablate5000-final/", "ablation", "the `final` variant at 5,000 steps, dev seeds", "ablations_5000.json"),
     *(Result(f"feature_distance_{name}.json", "ablation", f"D1 and D2 along held-out demos and dev rollouts, the "
              f"2,000-step {name} checkpoint of the ablation table", "ablations.json") for name in ("pac_rsc", "next")),
+    Result("precision.json", "diagnostic", "bf16 autocast against fp32: an fp32 training of the record PIVOT-R "
+           "(seed 0) beside the bf16 seeds' validation losses and its bf16 twin on the same dev episodes", DEV),
+    Result("eval/cpu-fp32/", "diagnostic", "the fp32 PIVOT-R's dev evaluation", "precision.json"),
     *(Result(path, "diagnostic", what) for path, what in _MEASUREMENTS.items()),
 )
 BY_PATH = {r.path: r for r in RESULTS}

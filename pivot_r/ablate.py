@@ -199,6 +199,12 @@ def finished(variants=VARIANTS, steps: int = BUDGET_STEPS) -> dict:
             if (eval_dir(v, steps) / "results.json").is_file()}
 
 
+def _data_digest(summary: dict) -> str | None:
+    """The first 12 hex digits of the content digest of a run's training demos (None: not recorded)."""
+    data = summary.get("training_dataset") or {}
+    return (data.get("content_sha256") or "")[:12] or None
+
+
 def table(variants: list[Variant], command: str, steps: int = BUDGET_STEPS) -> dict:
     """ablations.json: each finished variant's success per level, and its paired test against its reference."""
     return _table(variants, finished(variants, steps), command, steps)
@@ -213,7 +219,8 @@ def _table(variants: list[Variant], done: dict, command: str, steps: int) -> dic
         if v.name not in done:
             continue
         s = done[v.name]
-        row = {**success_row(s), "group": v.group, "what": v.what, "paper_delta": v.paper_delta}
+        row = {**success_row(s), "group": v.group, "what": v.what, "paper_delta": v.paper_delta,
+               "training_data": _data_digest(s)}
         ref = done.get(v.reference)
         if v.name != REFERENCE and ref is not None:
             pair = paired(ref, s, "ref", "variant")
@@ -221,7 +228,10 @@ def _table(variants: list[Variant], done: dict, command: str, steps: int) -> dic
                        paired_with_reference={"only_ref": pair["ref_only"], "only_variant": pair["variant_only"],
                                               "p_value": pair["p_value"]})
         rows[v.name] = row
+    # the same collection command re-run on another machine can give other demos (MuJoCo's floating point differs
+    # between CPUs: docs/dataset.md): each row names the content digest of the demos it was trained on
     return {"preset": "cpu", "budget_steps": steps, "seeds": "dev", "reference": REFERENCE,
+            "training_data": sorted({r["training_data"] for r in rows.values() if r["training_data"]}),
             "command": command, "variants": rows,
             "not_finished": [v.name for v in variants if v.name not in done]}
 

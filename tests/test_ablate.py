@@ -66,6 +66,7 @@ def test_the_table_pairs_each_finished_variant_with_its_reference(tmp_path, monk
     assert t["seeds"] == "dev" and t["budget_steps"] == ablate.BUDGET_STEPS and set(t["variants"]) == {"pac+rsc", "next"}
     ref, nxt = t["variants"]["pac+rsc"], t["variants"]["next"]
     assert "paired_with_reference" not in ref and nxt["reference"] == "pac+rsc" and nxt["paper_delta"] == -29.7
+    assert ref["training_data"] is None and t["training_data"] == []  # the expert was trained on no demos
     pair = nxt["paired_with_reference"]
     assert pair["only_variant"] == 0 and pair["only_ref"] == round(ref["level_1"] / 50) and 0 < pair["p_value"] <= 1
     assert nxt["delta"] == nxt["mean"] - ref["mean"] and "interval" in t["not_finished"]

@@ -114,7 +114,8 @@ def _arg_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="folder for episodes.jsonl, results.json and replays")
     p.add_argument("--replays", action="store_true", help="MeshCat HTML replays of one success and one failure")
     p.add_argument("--dataset", help="the training dataset (default with --ckpt: the checkpoint's); its seeds are "
-                                     "refused")
+                                     "refused. `none`, with --ckpt: a clone that holds only released weights; the "
+                                     "seeds go unchecked (results.json records no training dataset)")
     p.add_argument("--control-hz", type=float, help="with --policy only (default 10); a checkpoint sets its own")
     p.add_argument("--image-size", type=int, help="policy image side (default: the training dataset's, else 224)")
     p.add_argument("--force", action="store_true",

@@ -269,6 +269,15 @@ def test_seeds_of_the_training_dataset_are_refused(small_dataset, tmp_path, caps
         main(["--ckpt", str(ckpt), "--levels", "1", "--skills", "pick", "--episodes", "1", "--seed", "3",
               "--out", str(tmp_path / "cli")])
     assert exit_.value.code == 2 and "holds (episode (level=1, skill=pick" in capsys.readouterr().err
+    # a checkpoint whose dataset is gone is refused, unless told there is none to check (released weights)
+    from pivot_r.evaluation.checkpoints import checkpoint_policy
+
+    save_checkpoint({"format": FORMAT, "version": VERSION, "model": "pivot_r", "control_hz": 10.0,
+                     "dataset": {"path": str(tmp_path / "gone.hdf5"), "content_id": data.content_id}}, ckpt)
+    with pytest.raises(ValueError, match="is missing"):
+        checkpoint_policy(ckpt)
+    _, kwargs, unchecked = checkpoint_policy(ckpt, "none")
+    assert unchecked is None and "dataset" not in kwargs and kwargs["control_hz"] == 10.0
     save_checkpoint({"format": FORMAT, "version": VERSION, "model": "pivot_r"}, ckpt)
     assert main(["--ckpt", str(ckpt), "--out", str(tmp_path / "cli")]) == 1
     assert "lacks control_hz, dataset" in capsys.readouterr().err

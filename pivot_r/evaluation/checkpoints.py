@@ -56,11 +56,23 @@ def load_policy_runner(path: str):
     return PolicyRunner.from_checkpoint(path, device="cpu")
 
 
+NO_DATASET = "none"          # `--dataset none`: evaluate without the training dataset (its seeds go unchecked)
+UNCHECKED_IMAGE_SIZE = 224   # the frame size every pipeline dataset is collected at, when no dataset says so
+
+
 def checkpoint_policy(ckpt, dataset=None) -> tuple[Callable, dict, TrainingData]:
     """A checkpoint's policy factory, evaluate()'s keywords for it (its id and name, its training dataset, its
     control rate, the dataset's image size) and that dataset's seeds. `dataset` overrides the path the
-    checkpoint names (a moved file); its content must still be the one trained on."""
+    checkpoint names (a moved file); its content must still be the one trained on. `dataset="none"` (NO_DATASET)
+    evaluates without it: the training data is then None."""
     facts = read_checkpoint(ckpt)
+    if str(dataset) == NO_DATASET:
+        # a clone that holds only released weights: nothing to check the seeds against. The dev and test seeds are
+        # drawn from bases of their own (pivot_r.sim.seeds), never a collection's; results.json then records no
+        # training dataset, so the run says that its seeds went unchecked
+        return (functools.partial(load_policy_runner, str(facts.path)),
+                {"policy_id": f"checkpoint:{facts.sha256}", "policy_name": facts.model,
+                 "control_hz": facts.control_hz, "image_size": UNCHECKED_IMAGE_SIZE}, None)
     dataset = Path(dataset or facts.dataset_path)
     if not dataset.exists():
         raise ValueError(f"the checkpoint's training dataset {dataset} is missing, so the evaluation seeds cannot be "

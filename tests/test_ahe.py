@@ -228,6 +228,13 @@ def test_evaluate_runs_a_checkpoint_under_ahe_and_records_its_rates(pick_cache, 
     with pytest.raises(SystemExit):  # the action module runs at the control rate
         ev.main([*args, "--executor", "ahe", "--rates", "1", "3", "30", "--out", str(tmp_path / "bad")])
 
+    # --dataset none (a clone with only released weights): the same run, its seeds unchecked and said so
+    assert ev.main([*args, "--executor", "ahe", "--parser-latency-ms", "19400", "--dataset", "none",
+                    "--out", str(tmp_path / "unchecked")]) == 0
+    unchecked = load_summary(tmp_path / "unchecked")
+    assert unchecked["training_dataset"] is None and summary["training_dataset"]["content_id"]
+    assert unchecked["success"] == summary["success"] and unchecked["steps"] == summary["steps"]
+
     # ahe.json: the same checkpoint and episodes in sync beside AHE, with the bench's step times
     from pivot_r.bench import ahe as bench
     from pivot_r.experiments import ahe_success
@@ -243,6 +250,28 @@ def test_evaluate_runs_a_checkpoint_under_ahe_and_records_its_rates(pick_cache, 
     assert doc["rates_hz"] == pytest.approx({"parser": 1.0, "scene": 10 / 3, "action": 10.0})
     assert doc["timing"]["grounded"]["ratio"] > 0 and doc["control_step_p95_ms"] > 0
     assert doc["seed_set"] == "dev" and doc["paired"]["episodes"] == 1
+    # ahe_rates.json: each AHE row paired with sync on the same episodes, rows not yet run listed
+    from pivot_r.experiments import ahe_rates
+
+    rates = ahe_rates.build({"sync": load_summary(tmp_path / "sync"), "ahe": load_summary(tmp_path / "ahe")}, "cmd")
+    assert rates["rows"]["sync"]["rates_hz"] is None and rates["rows"]["ahe"]["rates_hz"]["parser"] == 1.0
+    assert rates["rows"]["ahe"]["paired_with_sync"]["only_sync"] + rates["rows"]["ahe"]["paired_with_sync"][
+        "only_ahe"] <= 1 and rates["not_finished"] == ["one_tick", "fresh_waypoint", "paper_seconds"]
     with pytest.raises(SystemExit):  # two AHE runs are no comparison
         ahe_success.main(["--sync", str(tmp_path / "ahe"), "--ahe", str(tmp_path / "ahe"), "--bench",
                           str(tmp_path / "bench.json"), "--out", str(tmp_path / "bad.json")])
+
+
+def test_the_rate_rows_evaluate_one_checkpoint_on_the_dev_seeds(capsys, tmp_path):
+    """python -m pivot_r.experiments.ahe_rates --dry-run: sync first, then each AHE row at its own rates, the shipped
+    PIVOT-R with the perceived parser on the pipeline's dev episodes; a missing checkpoint is refused."""
+    from pivot_r.experiments import ahe_rates
+
+    assert ahe_rates.main(["--dry-run", "--rows", "one_tick"]) == 0
+    sync, tick = [line.split(": ", 1) for line in capsys.readouterr().out.splitlines()]
+    assert sync[0].endswith("sync") and "--executor sync" in sync[1] and "--rates" not in sync[1]
+    assert "--executor ahe --rates 10.0 10.0 10.0" in tick[1] and "--parser perceived" in tick[1]
+    assert all("--seed 10000" in c and str(ahe_rates.CKPT) in c for _, c in (sync, tick))
+    assert all(r.rates is None or r.rates[-1] == 10.0 for r in ahe_rates.ROWS)  # the action module at 10 Hz
+    with pytest.raises(SystemExit):
+        ahe_rates.main(["--dry-run", "--ckpt", str(tmp_path / "none.pt")])

@@ -64,7 +64,7 @@ _MEASUREMENTS = {
 
 # The ablation table's training runs (pivot_r.ablate's Variant.run, less "ablate-") that have been evaluated.
 ABLATION_RUNS = ("ref", "next", "pac", "rsc", "interval", "final", "no_primitive", "pixel_decoder", "large_action",
-                 "paper_inputs", "next_paper_inputs")
+                 "paper_inputs", "next_paper_inputs", "final_paper_inputs")
 
 RESULTS: tuple[Result, ...] = (
     Result(MAIN, "record", "the table of record: the cpu preset in the paper's condition on the test seeds, PIVOT-R "
@@ -82,6 +82,9 @@ RESULTS: tuple[Result, ...] = (
            MAIN),
     Result("ahe.json", "ablation", "PIVOT-R with the perceived parser under AHE against sync, dev seeds", DEV),
     Result("eval/cpu-ahe/", "ablation", "its AHE evaluation", "ahe.json"),
+    Result("ahe_rates.json", "ablation", "where AHE's success goes: the shipped PIVOT-R (perceived parser) in sync and "
+           "under AHE at several module rates, dev seeds (python -m pivot_r.experiments.ahe_rates)", "ahe.json"),
+    Result("eval/ahe-rates/", "ablation", "its evaluations, one folder a row", "ahe_rates.json"),
     Result("ablations.json", "ablation", "the paper's ablation table: variants of the record configuration at one "
            "2,000-step budget, each paired with its reference on the dev seeds (python -m pivot_r.ablate)"),
     *(Result(f"eval/cpu-ablate-{run}/", "ablation", f"the `{run}` variant's training, evaluated on the dev seeds",

@@ -8,6 +8,7 @@ import pandas as pd
 
 COLOURS = {"parser": "tab:purple", "scene": "tab:orange", "action": "tab:blue"}
 LANES = {"parser": 2, "scene": 1, "action": 0}
+MODULES_RATED = ("parser", "scene", "action")
 
 
 def plot_timeline(executor, until_s: float | None = None, ax=None, title: str | None = None):
@@ -53,3 +54,46 @@ def latency_table(bench: Mapping) -> pd.DataFrame:
                              "F_M' age (s)": r["modules"]["scene"]["staleness_s_mean"],
                              "sync / AHE": run["ratio_sync_over_ahe"].get("control_step_ms_mean") if mode == "ahe" else None})
     return pd.DataFrame(rows).set_index(["preset", "parser", "mode"])
+
+
+def rates_frame(doc: Mapping) -> pd.DataFrame:
+    """One row per executor setting of `python -m pivot_r.experiments.ahe_rates` (data/results/ahe_rates.json):
+    the rates, success per level and mean with its 95% Wilson interval, and the paired test against sync."""
+    from pivot_r.viz.ablations import LEVELS, wilson
+
+    rows = {}
+    for name, r in doc["rows"].items():
+        n = 4 * r["episodes_per_level"]
+        lo, hi = wilson(r["mean"] * n / 100, n)
+        rates = r["rates_hz"] or {}
+        pair = r.get("paired_with_sync") or {}
+        rows[name] = {"parser / scene / action (Hz)": " / ".join(f"{rates[m]:.3g}" for m in MODULES_RATED)
+                      if rates else "every step", **{lv.replace("_", " ").title(): r[lv] for lv in LEVELS},
+                      "Mean": r["mean"], "95% lo": lo, "95% hi": hi, "delta": r.get("delta"),
+                      "only sync / only AHE": f"{pair['only_sync']} / {pair['only_ahe']}" if pair else "",
+                      "p (paired)": pair.get("p_value")}
+    return pd.DataFrame.from_dict(rows, orient="index")
+
+
+
+def rates_bars(df: pd.DataFrame, paper: tuple[float, float] | None = (77.11, 74.19)):
+    """Each setting's mean success with its 95% interval, sync's as a dashed line; the paper's AHE drop from sync
+    (77.11 -> 74.19) drawn from ours as a hollow marker on the `ahe` bar."""
+    fig, ax = plt.subplots(figsize=(7.5, 3.2))
+    x = range(len(df))
+    ax.bar(x, df["Mean"], color=["grey" if n == "sync" else "tab:blue" for n in df.index], alpha=0.8)
+    ax.errorbar(x, df["Mean"], yerr=[df["Mean"] - df["95% lo"], df["95% hi"] - df["Mean"]], fmt="none",
+                ecolor="black", capsize=3, lw=1)
+    if "sync" in df.index:
+        ref = df.loc["sync", "Mean"]
+        ax.axhline(ref, color="grey", ls="--", lw=1, label=f"sync ({ref:.1f} %)")
+        if paper and "ahe" in df.index:
+            ax.scatter([list(df.index).index("ahe")], [ref + paper[1] - paper[0]], facecolors="none",
+                       edgecolors="red", zorder=3, label="sync + the paper's AHE change (-2.9)")
+    ax.set_xticks(list(x), [f"{n}\n{r}" for n, r in zip(df.index, df["parser / scene / action (Hz)"])], fontsize=8)
+    ax.set_ylabel("success, mean of 4 levels (%)")
+    ax.set_ylim(0, 100)
+    ax.set_title("one PIVOT-R, the same dev episodes, each executor (bars: 95% Wilson intervals)", fontsize=10)
+    ax.legend(loc="upper right", fontsize=8)
+    fig.tight_layout()
+    return fig

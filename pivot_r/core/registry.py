@@ -91,7 +91,8 @@ RESULTS: tuple[Result, ...] = (
              "ablations.json") for run in ABLATION_RUNS),
     Result("ablations_5000.json", "ablation", "chosen rows at the record's 5,000 steps, paired with the record's "
            "seed-0 PIVOT-R on the dev seeds (python -m pivot_r.ablate --steps 5000)"),
-    Result("eval/cpu-ablate5000-final/", "ablation", "the `final` variant at 5,000 steps, dev seeds", "ablations_5000.json"),
+    *(Result(f"eval/cpu-ablate5000-{run}/", "ablation", f"the `{run}` variant at 5,000 steps, dev seeds",
+             "ablations_5000.json") for run in ("final", "large_action")),
     *(Result(f"feature_distance_{name}.json", "ablation", f"D1 and D2 along held-out demos and dev rollouts, the "
              f"2,000-step {name} checkpoint of the ablation table", "ablations.json") for name in ("pac_rsc", "next")),
     Result("precision.json", "diagnostic", "bf16 autocast against fp32: an fp32 training of the record PIVOT-R "

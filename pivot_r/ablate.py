@@ -205,9 +205,12 @@ def _data_digest(summary: dict) -> str | None:
     return (data.get("content_sha256") or "")[:12] or None
 
 
-def table(variants: list[Variant], command: str, steps: int = BUDGET_STEPS) -> dict:
-    """ablations.json: each finished variant's success per level, and its paired test against its reference."""
-    return _table(variants, finished(variants, steps), command, steps)
+def table(command: str, steps: int = BUDGET_STEPS) -> dict:
+    """ablations.json (or ablations_<steps>.json): each finished variant's success per level, and its paired test
+    against its reference. At the screen budget every variant is a row; at another, the rows that were run."""
+    done = finished(VARIANTS, steps)
+    rows = list(VARIANTS) if steps == BUDGET_STEPS else [v for v in VARIANTS if v.name in done]
+    return _table(rows, done, command, steps)
 
 
 def _table(variants: list[Variant], done: dict, command: str, steps: int) -> dict:
@@ -255,10 +258,7 @@ def main(argv=None) -> int:
     except ValueError as e:
         p.error(str(e))
     if args.tables:
-        # at the screen budget every variant is a row; at another, the rows that were run
-        done = finished(VARIANTS, args.steps)
-        rows = list(VARIANTS) if args.steps == BUDGET_STEPS else [v for v in VARIANTS if v.name in done]
-        out = _table(rows, done, recorded_command("pivot_r.ablate", argv), args.steps)
+        out = table(recorded_command("pivot_r.ablate", argv), args.steps)
         print(f"[ablate] {len(out['variants'])} variants finished, not yet: {', '.join(out['not_finished']) or 'none'}")
         print(f"[ablate] -> {write_json(out_path(args.steps), out)}")
         return 0

@@ -66,6 +66,7 @@ def command(row: Row, ckpt: Path = CKPT, python: str = sys.executable) -> list[s
 
 def build(summaries: dict[str, dict], command_line: str) -> dict:
     """ahe_rates.json from each row's evaluation summary (results.json), sync's first."""
+    from pivot_r.evaluation.ahe import MODULES
     from pivot_r.evaluation.tables import _table_header, success_row
 
     sync = summaries["sync"]
@@ -80,7 +81,7 @@ def build(summaries: dict[str, dict], command_line: str) -> dict:
             continue
         s = summaries[row.name]
         out = {**success_row(s), "executor": s.get("executor", "sync"), "what": row.what,
-               "rates_hz": dict(zip(("parser", "scene", "action"), s["rates_hz"])) if row.rates else None}
+               "rates_hz": dict(zip(MODULES, s["rates_hz"])) if row.rates else None}
         if row.name != "sync":
             pair = paired(sync, s, "sync", "ahe")
             out.update(delta=round(s["success"]["mean"] - sync["success"]["mean"], 2),

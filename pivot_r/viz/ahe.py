@@ -6,9 +6,10 @@ from typing import Mapping
 import matplotlib.pyplot as plt
 import pandas as pd
 
+from pivot_r.evaluation.ahe import MODULES
+
 COLOURS = {"parser": "tab:purple", "scene": "tab:orange", "action": "tab:blue"}
 LANES = {"parser": 2, "scene": 1, "action": 0}
-MODULES_RATED = ("parser", "scene", "action")
 
 
 def plot_timeline(executor, until_s: float | None = None, ax=None, title: str | None = None):
@@ -67,7 +68,7 @@ def rates_frame(doc: Mapping) -> pd.DataFrame:
         lo, hi = wilson(r["mean"] * n / 100, n)
         rates = r["rates_hz"] or {}
         pair = r.get("paired_with_sync") or {}
-        rows[name] = {"parser / scene / action (Hz)": " / ".join(f"{rates[m]:.3g}" for m in MODULES_RATED)
+        rows[name] = {"parser / scene / action (Hz)": " / ".join(f"{rates[m]:.3g}" for m in MODULES)
                       if rates else "every step", **{lv.replace("_", " ").title(): r[lv] for lv in LEVELS},
                       "Mean": r["mean"], "95% lo": lo, "95% hi": hi, "delta": r.get("delta"),
                       "only sync / only AHE": f"{pair['only_sync']} / {pair['only_ahe']}" if pair else "",
